@@ -1,0 +1,31 @@
+"""A simulated multicopter autopilot (PX4 or ArduPilot copter) speaking MAVLink 2."""
+
+from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
+from sitl_mock.estimation import EstimateError, EstimationErrorModel, TruthLog, ZeroError
+from sitl_mock.faults import FaultPlan, TimeWindow
+from sitl_mock.links import LinkSpec
+from sitl_mock.modes import Behaviour, Flavour, Mode
+from sitl_mock.testing import ClientEndpoint, RunningMock, VehicleThread, mock_vehicle
+from sitl_mock.vehicle import MockVehicle, VehicleConfig
+
+__all__ = [
+    "Behaviour",
+    "ClientEndpoint",
+    "EstimateError",
+    "EstimationErrorModel",
+    "FaultPlan",
+    "Flavour",
+    "KinematicLimits",
+    "LinkSpec",
+    "MockVehicle",
+    "Mode",
+    "MotionCommand",
+    "RunningMock",
+    "TimeWindow",
+    "TruthLog",
+    "VehicleConfig",
+    "VehicleState",
+    "VehicleThread",
+    "ZeroError",
+    "mock_vehicle",
+]

@@ -1,0 +1,1 @@
+from sitl_mock.cli import main; import sys; sys.exit(main())

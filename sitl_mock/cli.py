@@ -1,0 +1,166 @@
+"""``sitl-mock``: run the mock vehicle from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_mock.faults import FaultPlan, TimeWindow
+from sitl_mock.links import LinkSpec
+from sitl_mock.modes import Flavour
+from sitl_mock.vehicle import MockVehicle, VehicleConfig
+
+log = logging.getLogger("sitl_mock")
+
+
+def _command_id(text: str) -> int:
+    """A MAV_CMD by number or by name (``MAV_CMD_`` may be left off)."""
+    if text.isdigit():
+        return int(text)
+    name = text.upper()
+    name = name if name.startswith("MAV_CMD_") else f"MAV_CMD_{name}"
+    value = getattr(mavlink, name, None)
+    if not isinstance(value, int):
+        raise argparse.ArgumentTypeError(f"unknown command {text!r}")
+    return value
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=VALUE")
+    try:
+        return name, float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: value is not a number") from exc
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError("--home: expected LAT,LON,ALT (degrees, degrees, m AMSL)")
+    lat, lon, alt = (float(p) for p in parts)
+    return lat, lon, alt
+
+
+def _link(text: str) -> LinkSpec:
+    try:
+        return LinkSpec.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _window(text: str) -> TimeWindow:
+    try:
+        return TimeWindow.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sitl-mock", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a simulated autopilot")
+    run.add_argument("--flavour", type=Flavour, choices=list(Flavour), default=Flavour.PX4)
+    run.add_argument(
+        "--link",
+        type=_link,
+        action="append",
+        required=True,
+        help="udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT or tcpout:HOST:PORT; repeatable",
+    )
+    run.add_argument("--home", type=_home, default=(47.397742, 8.545594, 488.0),
+                     metavar="LAT,LON,ALT")
+    run.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
+    run.add_argument("--estimator-ready-s", type=float, default=2.0)
+    run.add_argument("--truth-log", type=Path, help="CSV of truth beside estimate")
+    faults = run.add_argument_group("fault injection")
+    faults.add_argument("--packet-loss", type=float, default=0.0, help="probability 0..1")
+    faults.add_argument("--latency-ms", type=float, default=0.0)
+    faults.add_argument("--cut", type=_window, action="append", default=[],
+                        metavar="START:DURATION", help="link cut, seconds after start")
+    faults.add_argument("--heartbeat-stop", type=_window, action="append", default=[],
+                        metavar="START:DURATION")
+    faults.add_argument("--refuse", type=_command_id, action="append", default=[],
+                        metavar="CMD", help="answer this MAV_CMD with DENIED")
+    faults.add_argument("--ignore", type=_command_id, action="append", default=[],
+                        metavar="CMD", help="never answer this MAV_CMD")
+    faults.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> VehicleConfig:
+    lat, lon, alt = args.home
+    plan = FaultPlan(
+        packet_loss=args.packet_loss,
+        latency_s=args.latency_ms / 1000.0,
+        link_cuts=tuple(args.cut),
+        heartbeat_outages=tuple(args.heartbeat_stop),
+        refused_commands=frozenset(args.refuse),
+        ignored_commands=frozenset(args.ignore),
+        seed=args.seed,
+    )
+    return VehicleConfig(
+        flavour=args.flavour,
+        links=tuple(args.link),
+        home_lat_deg=lat,
+        home_lon_deg=lon,
+        home_alt_m=alt,
+        estimator_ready_s=args.estimator_ready_s,
+        param_overrides=dict(args.param),
+        truth_log=args.truth_log,
+        faults=plan,
+    )
+
+
+async def run_until_signalled(config: VehicleConfig) -> None:
+    """Run the vehicle until SIGINT or SIGTERM."""
+    loop = asyncio.get_running_loop()
+    stop: asyncio.Future[None] = loop.create_future()
+
+    def on_signal(signame: str) -> None:
+        log.info("%s: shutting down", signame)
+        if not stop.done():
+            stop.set_result(None)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal, sig.name)
+    vehicle = MockVehicle(config)
+    run = asyncio.create_task(vehicle.run(stop), name="vehicle")
+    await vehicle.ready.wait()
+    ports = ", ".join(
+        f"{spec} (port {port})" if port else str(spec)
+        for spec, port in zip(config.links, vehicle.bound_ports, strict=True)
+    )
+    print(f"sitl-mock {config.flavour.value} ready: {ports}", flush=True)
+    await run
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if args.command == "run":
+        try:
+            config = config_from_args(args)
+        except ValueError as exc:
+            print(f"sitl-mock: {exc}", file=sys.stderr)
+            return 2
+        asyncio.run(run_until_signalled(config))
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
