@@ -1,1 +1,5 @@
-from sitl_mock.cli import main; import sys; sys.exit(main())
+import sys
+
+from sitl_mock.cli import main
+
+sys.exit(main())

@@ -78,22 +78,42 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT or tcpout:HOST:PORT; repeatable",
     )
-    run.add_argument("--home", type=_home, default=(47.397742, 8.545594, 488.0),
-                     metavar="LAT,LON,ALT")
+    run.add_argument(
+        "--home", type=_home, default=(47.397742, 8.545594, 488.0), metavar="LAT,LON,ALT"
+    )
     run.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     run.add_argument("--estimator-ready-s", type=float, default=2.0)
     run.add_argument("--truth-log", type=Path, help="CSV of truth beside estimate")
     faults = run.add_argument_group("fault injection")
     faults.add_argument("--packet-loss", type=float, default=0.0, help="probability 0..1")
     faults.add_argument("--latency-ms", type=float, default=0.0)
-    faults.add_argument("--cut", type=_window, action="append", default=[],
-                        metavar="START:DURATION", help="link cut, seconds after start")
-    faults.add_argument("--heartbeat-stop", type=_window, action="append", default=[],
-                        metavar="START:DURATION")
-    faults.add_argument("--refuse", type=_command_id, action="append", default=[],
-                        metavar="CMD", help="answer this MAV_CMD with DENIED")
-    faults.add_argument("--ignore", type=_command_id, action="append", default=[],
-                        metavar="CMD", help="never answer this MAV_CMD")
+    faults.add_argument(
+        "--cut",
+        type=_window,
+        action="append",
+        default=[],
+        metavar="START:DURATION",
+        help="link cut, seconds after start",
+    )
+    faults.add_argument(
+        "--heartbeat-stop", type=_window, action="append", default=[], metavar="START:DURATION"
+    )
+    faults.add_argument(
+        "--refuse",
+        type=_command_id,
+        action="append",
+        default=[],
+        metavar="CMD",
+        help="answer this MAV_CMD with DENIED",
+    )
+    faults.add_argument(
+        "--ignore",
+        type=_command_id,
+        action="append",
+        default=[],
+        metavar="CMD",
+        help="never answer this MAV_CMD",
+    )
     faults.add_argument("--seed", type=int, default=0)
     return parser
 

@@ -162,8 +162,9 @@ def step(
         wanted = desired_acceleration(state.velocity_ned_m_s, target, limits)
         change = _clip_norm(wanted - state.accel_ned_m_s2, limits.jerk_m_s3 * dt_s)
         accel = state.accel_ned_m_s2 + change
-        rate_cmd = min(max(command.yawspeed_rad_s, -limits.yawspeed_max_rad_s),
-                       limits.yawspeed_max_rad_s)
+        rate_cmd = min(
+            max(command.yawspeed_rad_s, -limits.yawspeed_max_rad_s), limits.yawspeed_max_rad_s
+        )
         alpha = 1.0 - math.exp(-dt_s / limits.yaw_lag_s)
         yawspeed = state.yawspeed_rad_s + alpha * (rate_cmd - state.yawspeed_rad_s)
 

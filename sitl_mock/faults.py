@@ -74,9 +74,7 @@ class FaultPlan:
             raise ValueError(f"FaultPlan.latency_s: must be finite and >= 0, got {self.latency_s}")
         overlap = self.refused_commands & self.ignored_commands
         if overlap:
-            raise ValueError(
-                f"FaultPlan: commands {sorted(overlap)} are both refused and ignored"
-            )
+            raise ValueError(f"FaultPlan: commands {sorted(overlap)} are both refused and ignored")
 
     def link_cut(self, t_s: float) -> bool:
         return _in_any(self.link_cuts, t_s)

@@ -92,8 +92,13 @@ class VehicleThread:
     def stop(self, timeout_s: float = 10.0) -> None:
         loop, stop = self._loop, self._stop
         if loop is not None and stop is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(lambda: stop.done() or stop.set_result(None))
+
+            def finish() -> None:
+                if not stop.done():
+                    stop.set_result(None)
+
+            with contextlib.suppress(RuntimeError):  # the loop may have closed meanwhile
+                loop.call_soon_threadsafe(finish)
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             raise TimeoutError(f"mock vehicle did not stop within {timeout_s} s")

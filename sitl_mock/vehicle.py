@@ -116,9 +116,7 @@ class VehicleConfig:
         if not -90.0 <= self.home_lat_deg <= 90.0:
             raise ValueError(f"VehicleConfig.home_lat_deg: {self.home_lat_deg} is not a latitude")
         if not -180.0 <= self.home_lon_deg <= 180.0:
-            raise ValueError(
-                f"VehicleConfig.home_lon_deg: {self.home_lon_deg} is not a longitude"
-            )
+            raise ValueError(f"VehicleConfig.home_lon_deg: {self.home_lon_deg} is not a longitude")
         if not 50.0 <= self.physics_rate_hz <= 1000.0:
             raise ValueError(
                 f"VehicleConfig.physics_rate_hz: must be 50..1000, got {self.physics_rate_hz}"
@@ -288,8 +286,9 @@ class MockVehicle:
         self.set_faults(replace(self._faults, link_cuts=windows))
 
     def restore_links(self) -> None:
-        self.set_faults(replace(self._faults, link_cuts=close_windows(
-            self._faults.link_cuts, self.now_s())))
+        self.set_faults(
+            replace(self._faults, link_cuts=close_windows(self._faults.link_cuts, self.now_s()))
+        )
 
     @property
     def bound_ports(self) -> list[int | None]:
@@ -306,18 +305,21 @@ class MockVehicle:
         """Serve the links and fly until ``shutdown`` completes."""
         self._loop = asyncio.get_running_loop()
         self._t0 = self._loop.time()
-        truth_log = TruthLog(self.config.truth_log, self.config.truth_log_interval_s) if (
-            self.config.truth_log
-        ) else None
+        truth_log = (
+            TruthLog(self.config.truth_log, self.config.truth_log_interval_s)
+            if (self.config.truth_log)
+            else None
+        )
         with truth_log or contextlib.nullcontext():
             async with asyncio.TaskGroup() as tg:
                 link_tasks = [
                     tg.create_task(link.run(), name=f"link-{link.spec}") for link in self._links
                 ]
                 physics = tg.create_task(self._physics(truth_log), name="physics")
-                await asyncio.wait(
-                    [asyncio.ensure_future(l.bound.wait()) for l in self._links], timeout=10.0
-                )
+                # A link that fails to bind fails its task, and the group cancels us here.
+                async with asyncio.timeout(10.0):
+                    for link in self._links:
+                        await link.bound.wait()
                 self.ready.set()
                 try:
                     await shutdown
@@ -395,8 +397,10 @@ class MockVehicle:
     def _current_a(self) -> float:
         if not self.armed:
             return 0.4
-        return 4.0 if self.truth.on_ground else 16.0 + 1.5 * float(
-            np.linalg.norm(self.truth.velocity_ned_m_s)
+        return (
+            4.0
+            if self.truth.on_ground
+            else 16.0 + 1.5 * float(np.linalg.norm(self.truth.velocity_ned_m_s))
         )
 
     def _capacity_mah(self) -> float:
@@ -428,7 +432,9 @@ class MockVehicle:
         if self.flavour is Flavour.PX4:
             limit = self.params.get("COM_DISARM_LAND")
         else:
-            limit = 1.0 if self.mode.behaviour is Behaviour.LAND else self.params.get("DISARM_DELAY")
+            limit = (
+                1.0 if self.mode.behaviour is Behaviour.LAND else self.params.get("DISARM_DELAY")
+            )
         if limit > 0 and self._t_s - self._landed_since_s > limit:
             self._disarm("Landing detected, disarmed")
 
@@ -556,12 +562,12 @@ class MockVehicle:
         s = self.truth
         limits = self._limits()
         sp = self._setpoint
-        if self.flavour is Flavour.ARDUPILOT and sp is not None and sp.position_ned_m is None:
+        velocity_only = sp is not None and sp.position_ned_m is None
+        if self.flavour is Flavour.ARDUPILOT and sp is not None and velocity_only:  # noqa: SIM102
             if self._t_s - sp.received_s > self.params.get("GUID_TIMEOUT"):
                 # ArduPilot stops when velocity commands stop and holds where it stopped.
                 self._setpoint = None
                 self._hold_point = None
-                self._statustext(mavlink.MAV_SEVERITY_WARNING, "Guided: velocity timeout, stop")
                 sp = None
         if sp is None:
             if self._takeoff_alt_m is not None:
@@ -652,10 +658,15 @@ class MockVehicle:
         kind = msg.get_type()
         if hasattr(msg, "target_system") and msg.target_system not in (0, self.config.system_id):
             return
-        if hasattr(msg, "target_component") and msg.target_component not in (
-            0,
-            self.config.component_id,
-        ) and kind not in ("PING",):
+        if (
+            hasattr(msg, "target_component")
+            and msg.target_component
+            not in (
+                0,
+                self.config.component_id,
+            )
+            and kind not in ("PING",)
+        ):
             return
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is None:
@@ -674,13 +685,19 @@ class MockVehicle:
         )
 
     def _on_command_long(self, channel: Channel, msg: Any) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                  msg.param7)
+        params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        )
         self._command(channel, msg, int(msg.command), params)
 
     def _on_command_int(self, channel: Channel, msg: Any) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7,
-                  msg.z)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
         self._command(channel, msg, int(msg.command), params)
 
     def _command(self, channel: Channel, msg: Any, command: int, p: tuple[float, ...]) -> None:
@@ -812,8 +829,8 @@ class MockVehicle:
             # PX4 keeps the latest setpoint while not yet in OFFBOARD; it is flown
             # from the moment the mode is entered.
             self._setpoint = sp
-            self._hold_yaw = None if sp.yaw_rad is None and sp.yawspeed_rad_s is None else (
-                self._hold_yaw
+            self._hold_yaw = (
+                None if sp.yaw_rad is None and sp.yawspeed_rad_s is None else (self._hold_yaw)
             )
 
     def _on_request_data_stream(self, channel: Channel, msg: Any) -> None:
@@ -842,8 +859,11 @@ class MockVehicle:
         spec = self.params.spec(index)
         channel.send(
             channel.mav.param_value_encode(
-                spec.name.encode(), self.params.encode(index), spec.param_type,
-                len(self.params), index,
+                spec.name.encode(),
+                self.params.encode(index),
+                spec.param_type,
+                len(self.params),
+                index,
             )
         )
 
@@ -883,7 +903,9 @@ class MockVehicle:
     def _on_mission_clear_all(self, channel: Channel, msg: Any) -> None:
         channel.send(
             channel.mav.mission_ack_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED,
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                mavlink.MAV_MISSION_ACCEPTED,
                 getattr(msg, "mission_type", 0),
             )
         )
@@ -893,7 +915,9 @@ class MockVehicle:
         result = mavlink.MAV_MISSION_ACCEPTED if msg.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
         channel.send(
             channel.mav.mission_ack_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), result,
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                result,
                 getattr(msg, "mission_type", 0),
             )
         )
@@ -913,7 +937,7 @@ class MockVehicle:
             battery_voltage_v=self._battery_voltage_v(),
             battery_current_a=self._current_a(),
             battery_consumed_mah=self._battery_consumed_mah,
-            battery_remaining_pct=int(round(100 * self._remaining_fraction())),
+            battery_remaining_pct=round(100 * self._remaining_fraction()),
             cells=self.config.battery_cells,
             home_lat_deg=self.config.home_lat_deg,
             home_lon_deg=self.config.home_lon_deg,

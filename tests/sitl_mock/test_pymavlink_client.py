@@ -1,0 +1,230 @@
+"""A plain pymavlink ground station against the mock: flight, offboard rules, protocols."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from sitl_mock import FaultPlan, Flavour, LinkSpec, VehicleConfig, VehicleThread
+from sitl_mock.estimation import read_truth_log
+from sitl_mock.modes import mode_by_name
+from tests.sitl_mock.pilot import Pilot, m
+
+pytestmark = [pytest.mark.integration]
+
+NAN = math.nan
+
+
+@contextlib.contextmanager
+def flying_mock(flavour: str, **config: object) -> Iterator[tuple[VehicleThread, Pilot]]:
+    cfg = VehicleConfig(
+        flavour=Flavour(flavour), links=(LinkSpec("tcpin", "127.0.0.1", 0),), **config
+    )  # type: ignore[arg-type]
+    with VehicleThread(cfg) as thread:
+        pilot = Pilot(f"tcp:127.0.0.1:{thread.vehicle.bound_ports[0]}")
+        try:
+            yield thread, pilot
+        finally:
+            pilot.close()
+
+
+def when_ready(pilot: Pilot, command: int, *params: float, timeout_s: float = 10.0) -> None:
+    """Send ``command`` until accepted (refused while the estimate is not ready)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pilot.command(command, *params) == m.MAV_RESULT_ACCEPTED:
+            return
+        pilot.pump(0.3)
+    raise AssertionError(f"command {command} never accepted")
+
+
+def arm_when_ready(pilot: Pilot) -> None:
+    when_ready(pilot, m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+
+def custom(flavour: str, name: str) -> int:
+    return mode_by_name(Flavour(flavour), name).custom_mode
+
+
+def take_off(pilot: Pilot, flavour: str, altitude_m: float) -> None:
+    if flavour == "px4":
+        pilot.set_param("MIS_TAKEOFF_ALT", altitude_m)
+        arm_when_ready(pilot)
+        assert pilot.command(m.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == 0
+    else:
+        when_ready(pilot, m.MAV_CMD_DO_SET_MODE, 1, 4)
+        arm_when_ready(pilot)
+        assert pilot.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == 0
+    pilot.wait(lambda s: s.down_m < -(altitude_m - 0.2), 30.0, f"{altitude_m} m")
+    pilot.pump(1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_full_flight(flavour: str) -> None:
+    with flying_mock(flavour) as (thread, pilot):
+        take_off(pilot, flavour, 10.0)
+        assert abs(-pilot.seen.down_m - 10.0) < 0.3
+
+        def hover() -> None:
+            pilot.velocity(0, 0, 0)
+
+        pilot.stream(1.2, hover)
+        offboard = (1, 6, 0) if flavour == "px4" else (1, 4, 0)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_ACCEPTED
+        pilot.wait(
+            lambda s: (
+                s.custom_mode == custom(flavour, "OFFBOARD" if flavour == "px4" else "GUIDED")
+            ),
+            3.0,
+            "offboard",
+            hover,
+        )
+        n0, e0 = pilot.seen.north_m, pilot.seen.east_m
+        pilot.stream(5.0, lambda: pilot.velocity(1.0, 0, 0))
+        pilot.stream(3.0, hover)
+        assert abs(pilot.seen.north_m - n0 - 5.0) < 0.5
+        assert abs(pilot.seen.east_m - e0) < 0.5
+
+        pilot.stream(3.0, lambda: pilot.velocity(0, 0, 0, math.radians(30.0), body=True))
+        pilot.stream(1.0, lambda: pilot.velocity(0, 0, 0, 0.0, body=True))
+        assert abs((pilot.seen.yaw_deg - 90.0 + 180) % 360 - 180) < 5.0
+
+        hold = (1, 4, 3) if flavour == "px4" else (1, 17, 0)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *hold) == m.MAV_RESULT_ACCEPTED
+        assert pilot.command(m.MAV_CMD_NAV_LAND) == m.MAV_RESULT_ACCEPTED
+        pilot.wait(lambda s: not s.armed, 40.0, "disarmed after landing")
+        assert abs(pilot.seen.down_m) < 0.05
+        assert thread.vehicle.truth.on_ground
+
+
+def test_offboard_refused_without_a_setpoint_stream() -> None:
+    with flying_mock("px4") as (_, pilot):
+        pilot.pump(2.5)  # estimator ready
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
+        pilot.stream(0.3, lambda: pilot.velocity(0, 0, 0))
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
+        pilot.stream(1.2, lambda: pilot.velocity(0, 0, 0))
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_ACCEPTED
+        # A stream at 1 Hz is not "more than 2 Hz".
+        pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+        pilot.stream(2.5, lambda: pilot.velocity(0, 0, 0), rate_hz=1.0)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+@pytest.mark.parametrize(
+    ("action", "expected"), [(4, "AUTO.LAND"), (5, "AUTO.LOITER"), (3, "AUTO.RTL")]
+)
+def test_px4_setpoint_loss_triggers_configured_action(action: int, expected: str) -> None:
+    with flying_mock("px4") as (_, pilot):
+        take_off(pilot, "px4", 5.0)
+        pilot.set_param("COM_OBL_RC_ACT", action, int_param=True)
+        pilot.set_param("COM_OF_LOSS_T", 1.0)
+        assert pilot.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 20_000) == m.MAV_RESULT_ACCEPTED
+        pilot.stream(1.2, lambda: pilot.velocity(0, 0, 0))
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_ACCEPTED
+        pilot.stream(1.0, lambda: pilot.velocity(0.5, 0, 0))
+        assert pilot.seen.custom_mode == custom("px4", "OFFBOARD")
+        last_setpoint = time.monotonic()
+        pilot.wait(lambda s: s.custom_mode == custom("px4", expected), 3.0, expected)
+        switched = [t for t, mode in pilot.seen.mode_changes if mode == custom("px4", expected)][-1]
+        delay = switched - last_setpoint
+        assert 0.9 <= delay <= 1.0 + 0.3, f"failsafe after {delay:.3f} s"
+        assert any("offboard signal lost" in t for t in pilot.seen.texts)
+
+
+def test_ardupilot_guided_stops_after_guid_timeout() -> None:
+    with flying_mock("ardupilot") as (_, pilot):
+        take_off(pilot, "ardupilot", 5.0)
+        pilot.set_param("GUID_TIMEOUT", 2.0)
+        assert pilot.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 10_000) == m.MAV_RESULT_ACCEPTED
+        pilot.stream(3.0, lambda: pilot.velocity(2.0, 0, 0))
+        assert pilot.seen.vn_m_s > 1.95
+        last_setpoint = time.monotonic()
+        pilot.wait(lambda s: s.vn_m_s < 1.95, 4.0, "deceleration")
+        delay = time.monotonic() - last_setpoint
+        assert 1.9 <= delay <= 2.0 + 0.3, f"stopped after {delay:.3f} s"
+        pilot.wait(lambda s: abs(s.vn_m_s) < 0.05, 5.0, "standstill")
+        assert pilot.seen.custom_mode == custom("ardupilot", "GUIDED")
+
+
+def test_protocol_answers() -> None:
+    with flying_mock("px4") as (_, pilot):
+        assert pilot.command(31999) == m.MAV_RESULT_UNSUPPORTED
+        assert pilot.command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
+        pilot.pump(0.3)
+        version = pilot.received("AUTOPILOT_VERSION")
+        assert version and version[0].capabilities & m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert version[0].capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        homes = len(pilot.received("HOME_POSITION"))
+        assert pilot.command(m.MAV_CMD_REQUEST_MESSAGE, 242) == m.MAV_RESULT_ACCEPTED
+        pilot.pump(0.1)
+        assert len(pilot.received("HOME_POSITION")) > homes
+
+        pilot.conn.mav.param_request_list_send(1, 1)
+        params = {g.param_id: g for g in pilot.pump(1.0) if g.get_type() == "PARAM_VALUE"}
+        assert {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX"} <= set(
+            params
+        )
+        assert len(params) == next(iter(params.values())).param_count
+
+        pilot.conn.mav.mission_request_list_send(1, 1)
+        pilot.pump(0.5)
+        counts = pilot.received("MISSION_COUNT")
+        assert counts and counts[0].count == 0
+
+        # SET_MODE (message 11) is answered with a COMMAND_ACK for message id 11.
+        pilot.pump(2.0)
+        pilot.conn.mav.set_mode_send(
+            1, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom("px4", "AUTO.LOITER")
+        )
+        pilot.pump(0.5)
+        acks = [g for g in pilot.received("COMMAND_ACK") if g.command == 11]
+        assert acks and acks[0].result == m.MAV_RESULT_ACCEPTED
+
+        # Rates follow SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM.
+        pilot.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 30, -1)
+        pilot.pump(0.2)
+        assert not [g for g in pilot.pump(1.0) if g.get_type() == "ATTITUDE"]
+        pilot.conn.mav.request_data_stream_send(1, 1, m.MAV_DATA_STREAM_EXTRA1, 50, 1)
+        assert len([g for g in pilot.pump(1.0) if g.get_type() == "ATTITUDE"]) >= 40
+
+
+def test_faults_refuse_and_ignore_commands() -> None:
+    plan = FaultPlan(
+        refused_commands=frozenset({m.MAV_CMD_NAV_TAKEOFF}),
+        ignored_commands=frozenset({m.MAV_CMD_NAV_LAND}),
+    )
+    with flying_mock("px4", faults=plan) as (thread, pilot):
+        assert pilot.command(m.MAV_CMD_NAV_TAKEOFF) == m.MAV_RESULT_DENIED
+        with pytest.raises(AssertionError, match="no COMMAND_ACK"):
+            pilot.command(m.MAV_CMD_NAV_LAND, timeout_s=1.0)
+        thread.vehicle.cut_links(1.0)
+        assert not pilot.pump(0.6), "nothing should pass during a link cut"
+        pilot.pump(1.0)
+        assert pilot.pump(0.5), "traffic resumes after the cut"
+
+
+def test_packet_loss_and_latency() -> None:
+    plan = FaultPlan(packet_loss=0.5, latency_s=0.2, seed=3)
+    with flying_mock("px4", faults=plan) as (_, pilot):
+        got = [g for g in pilot.pump(3.0) if g.get_type() == "ATTITUDE"]
+        # 20 Hz for about 2.8 s (0.2 s latency), each lost with probability 0.5.
+        assert 10 <= len(got) <= 45
+
+
+def test_truth_and_estimate_logged(tmp_path: Path) -> None:
+    log_path = tmp_path / "truth.csv"
+    with flying_mock("px4", truth_log=log_path) as (_, pilot):
+        take_off(pilot, "px4", 3.0)
+    rows = read_truth_log(log_path)
+    assert len(rows) > 20
+    top = min(rows, key=lambda r: float(r["true_down_m"]))
+    assert float(top["true_down_m"]) < -2.8
+    assert float(top["est_down_m"]) == pytest.approx(float(top["true_down_m"]))
+    assert {r["mode"] for r in rows} >= {"AUTO.TAKEOFF", "AUTO.LOITER"}
