@@ -41,7 +41,45 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="fly a mission against the bundled mock vehicle")
     demo.add_argument("--mission", type=Path, default=None, help="mission YAML")
     demo.add_argument("--flavour", choices=["px4", "ardupilot"], default="px4")
+    plan = sub.add_parser("plan", help="fly a planner over a site map (no camera, no sockets)")
+    plan.add_argument("--world", type=Path, required=True)
+    plan.add_argument("--start", type=_point, required=True, metavar="NORTH,EAST")
+    plan.add_argument("--goal", type=_point, required=True, metavar="NORTH,EAST")
+    plan.add_argument(
+        "--planner", choices=["dwa", "semantic-dwa", "hierarchical"], default="hierarchical"
+    )
+    plan.add_argument("--cost-profile", default="default")
+    plan.add_argument("--out", type=Path, required=True)
+    plan.add_argument("--max-time-s", type=float, default=400.0)
     return parser
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        north, east = (float(x) for x in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NORTH,EAST in metres") from exc
+    return north, east
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from companion.planning.offline import run_plan
+
+    flight = run_plan(
+        args.world,
+        args.start,
+        args.goal,
+        args.planner,
+        args.cost_profile,
+        args.out,
+        args.max_time_s,
+    )
+    print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'plan.png'}")
+    print(
+        f"flight_m={flight.flight_m:.1f} unreliable_m={flight.unreliable_m:.1f} "
+        f"reached={str(flight.reached).lower()}"
+    )
+    return 0
 
 
 async def _demo(mission: Path | None, flavour: str) -> int:
@@ -61,6 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "link-check":
             return asyncio.run(_link_check(args.url, args.timeout_s))
+        if args.command == "plan":
+            return _plan(args)
         if args.command == "demo":
             return asyncio.run(_demo(args.mission, args.flavour))
     except CompanionError as exc:

@@ -1,0 +1,105 @@
+"""DWA cycle time: vectorised NumPy against a loop-based PythonRobotics-style planner.
+
+Both score the same 1000 (v, w) samples x 30 steps on the cost maps of the
+default worlds (or a synthetic map when no world is available), in this
+process, one after the other. Prints medians and the ratio.
+
+    .venv/bin/python bench/bench_dwa.py [--repeats 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, planning_map_from_cost
+from companion.planning.costs import get_profile
+from companion.planning.dwa import DwaConfig, DwaState, dynamic_window, plan, sample_controls
+from companion.planning.dwa_reference import plan_loop
+
+WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
+
+
+def maps() -> list[tuple[str, PlanningMap]]:
+    out = []
+    try:
+        from companion.planning.offline import site_planning_map
+        from sitl_mock.world import load_world
+
+        for folder in sorted(WORLDS.glob("*/world.yaml")):
+            world = load_world(folder.parent)
+            out.append(
+                (
+                    world.name,
+                    site_planning_map(
+                        world,
+                        get_profile(world.preset)
+                        if world.preset in ("baxall", "singapore")
+                        else get_profile("default"),
+                        CostMapConfig(),
+                    ),
+                )
+            )
+    except Exception as exc:  # no worlds checked in yet: say so and use a synthetic map
+        print(f"(default worlds unavailable: {exc})")
+    if not out:
+        rng = np.random.default_rng(0)
+        grid = GridSpec(0, 0, 0.5, 400, 400)
+        cost = rng.random((400, 400)).astype(np.float32)
+        out.append(
+            (
+                "synthetic",
+                planning_map_from_cost(
+                    grid,
+                    cost,
+                    np.zeros((400, 400), bool),
+                    None,
+                    get_profile("default"),
+                    CostMapConfig(),
+                ),
+            )
+        )
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args()
+    cfg = DwaConfig(samples=1000, horizon_steps=30)
+    header = "| map | samples x steps | vectorised ms | loop ms | ratio | same choice |"
+    print(header)
+    print("|---|---|---|---|---|---|")
+    for name, pmap in maps():
+        g = pmap.grid
+        state = DwaState(
+            g.rows * g.resolution_m / 2, g.cols * g.resolution_m / 2, math.radians(30), 2.0, 0.1
+        )
+        target = (g.rows * g.resolution_m * 0.9, g.cols * g.resolution_m * 0.8)
+        v, w = sample_controls(dynamic_window(state, cfg), cfg.samples)
+        fast, slow = [], []
+        decision = plan(state, pmap, target, cfg)
+        for _ in range(3):
+            plan(state, pmap, target, cfg)
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            decision = plan(state, pmap, target, cfg)
+            fast.append(time.perf_counter() - t0)
+        for _ in range(max(3, args.repeats // 5)):
+            t0 = time.perf_counter()
+            best, _ = plan_loop(state, pmap, target, cfg, v, w)
+            slow.append(time.perf_counter() - t0)
+        f, s = statistics.median(fast) * 1e3, statistics.median(slow) * 1e3
+        print(
+            f"| {name} | {len(v)} x {cfg.horizon_steps} | {f:.2f} | {s:.1f} | {s / f:.0f}x "
+            f"| {best == decision.chosen_index} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

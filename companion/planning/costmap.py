@@ -1,0 +1,362 @@
+"""A world-frame grid of localisation cost, fused from segmented keyframes.
+
+Each keyframe's class mask is projected to the ground with the camera model
+and the estimated pose (all sampled pixels at once), reduced to one mean cost
+per cell, and fused into the map as one observation of each cell it covers:
+a per-cell weighted mean whose weights decay with time, so that old evidence
+gives way to new. Unseen cells hold a prior. Obstacles come from the static
+layer (no-fly polygons, geofence) and from cells whose evidence says
+obstacle class; both are inflated by the vehicle's safety radius.
+
+Every function here is pure: inputs are never modified, a new map is returned.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import ConfigError
+from companion.perception.camera import CameraModel, Pose, ground_intersections
+from companion.planning.costs import CostProfile
+
+F32 = npt.NDArray[np.float32]
+BoolGrid = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A north-east grid. Cell (i, j): i counts north, j east, from the south-west corner."""
+
+    origin_north_m: float
+    origin_east_m: float
+    resolution_m: float
+    rows: int
+    cols: int
+
+    def __post_init__(self) -> None:
+        if not self.resolution_m > 0:
+            raise ConfigError("grid.resolution_m", "must be > 0")
+        if self.rows < 2 or self.cols < 2:
+            raise ConfigError("grid.rows/cols", "must be >= 2")
+
+    @classmethod
+    def covering(
+        cls,
+        north_m: float,
+        east_m: float,
+        size_north_m: float,
+        size_east_m: float,
+        resolution_m: float,
+    ) -> GridSpec:
+        return cls(
+            north_m,
+            east_m,
+            resolution_m,
+            max(2, math.ceil(size_north_m / resolution_m)),
+            max(2, math.ceil(size_east_m / resolution_m)),
+        )
+
+    def cells(
+        self, north_m: npt.ArrayLike, east_m: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], BoolGrid]:
+        """Cell indices (i, j) of points and whether they fall inside the grid."""
+        i = np.floor((np.asarray(north_m) - self.origin_north_m) / self.resolution_m).astype(
+            np.intp
+        )
+        j = np.floor((np.asarray(east_m) - self.origin_east_m) / self.resolution_m).astype(np.intp)
+        inside = (i >= 0) & (i < self.rows) & (j >= 0) & (j < self.cols)
+        return i, j, inside
+
+    def centre(
+        self, i: npt.ArrayLike, j: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Map coordinates (north, east) of cell centres."""
+        n = self.origin_north_m + (np.asarray(i, dtype=np.float64) + 0.5) * self.resolution_m
+        e = self.origin_east_m + (np.asarray(j, dtype=np.float64) + 0.5) * self.resolution_m
+        return n, e
+
+
+@dataclass(frozen=True)
+class CostMapConfig:
+    """How observations are fused.
+
+    Attributes:
+        prior_cost: cost assumed for unseen ground, 0..1.
+        prior_weight: how many observations the prior is worth.
+        half_life_s: evidence half-life; None keeps evidence for ever.
+        pixel_stride: project every n-th pixel in each direction.
+        max_range_m: ignore ground farther than this from the camera.
+        inflation_m: safety radius added around obstacles.
+        shadow_cost: cost given to ground in the GPS shadow of shadow classes.
+    """
+
+    prior_cost: float = 0.5
+    prior_weight: float = 1.0
+    half_life_s: float | None = 120.0
+    pixel_stride: int = 4
+    max_range_m: float = 150.0
+    inflation_m: float = 2.0
+    shadow_cost: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.prior_cost <= 1:
+            raise ConfigError("costmap.prior_cost", "must be in [0, 1]")
+        if not self.prior_weight > 0:
+            raise ConfigError("costmap.prior_weight", "must be > 0")
+        if self.half_life_s is not None and not self.half_life_s > 0:
+            raise ConfigError("costmap.half_life_s", "must be > 0 or None")
+        if self.pixel_stride < 1:
+            raise ConfigError("costmap.pixel_stride", "must be >= 1")
+        if self.inflation_m < 0:
+            raise ConfigError("costmap.inflation_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class CostMap:
+    """Fused evidence. Arrays are (rows, cols) float32 and read-only.
+
+    ``cost_sum``/``weight`` is the weighted mean observed cost; ``obstacle_sum``
+    and ``shadow_sum`` are weighted counts of frames that saw an obstacle or
+    shadow class in the cell. ``static_obstacles`` holds no-fly areas and
+    everything outside the geofence. ``time_s`` is the newest observation's time.
+    """
+
+    grid: GridSpec
+    cost_sum: F32
+    weight: F32
+    obstacle_sum: F32
+    shadow_sum: F32
+    static_obstacles: BoolGrid
+    time_s: float = 0.0
+    frames: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("cost_sum", "weight", "obstacle_sum", "shadow_sum", "static_obstacles"):
+            arr = getattr(self, name)
+            if arr.shape != (self.grid.rows, self.grid.cols):
+                raise ConfigError(f"costmap.{name}", f"shape {arr.shape} != grid")
+            arr.setflags(write=False)
+
+
+def empty_costmap(grid: GridSpec, static_obstacles: BoolGrid | None = None) -> CostMap:
+    shape = (grid.rows, grid.cols)
+    static = np.zeros(shape, bool) if static_obstacles is None else static_obstacles.copy()
+    return CostMap(
+        grid,
+        np.zeros(shape, np.float32),
+        np.zeros(shape, np.float32),
+        np.zeros(shape, np.float32),
+        np.zeros(shape, np.float32),
+        static,
+    )
+
+
+def polygon_mask(grid: GridSpec, polygon_ne_m: npt.ArrayLike) -> BoolGrid:
+    """Cells whose centre lies inside a (north, east) polygon."""
+    pts = np.asarray(polygon_ne_m, dtype=np.float64)
+    cols = (pts[:, 1] - grid.origin_east_m) / grid.resolution_m - 0.5
+    rows = (pts[:, 0] - grid.origin_north_m) / grid.resolution_m - 0.5
+    canvas = np.zeros((grid.rows, grid.cols), np.uint8)
+    poly = np.round(np.column_stack([cols, rows]) * 16).astype(np.int32)
+    cv2.fillPoly(canvas, [poly], 1, lineType=cv2.LINE_8, shift=4)
+    return canvas.astype(bool)
+
+
+def static_layer(
+    grid: GridSpec,
+    geofence_ne_m: npt.ArrayLike | None = None,
+    no_fly_ne_m: tuple[npt.ArrayLike, ...] = (),
+) -> BoolGrid:
+    """Obstacles known before flight: outside the geofence, inside no-fly polygons."""
+    blocked = np.zeros((grid.rows, grid.cols), bool)
+    if geofence_ne_m is not None:
+        blocked |= ~polygon_mask(grid, geofence_ne_m)
+    for zone in no_fly_ne_m:
+        blocked |= polygon_mask(grid, zone)
+    return blocked
+
+
+def project_mask(
+    labels: npt.NDArray[np.integer],
+    pose: Pose,
+    camera: CameraModel,
+    grid: GridSpec,
+    config: CostMapConfig,
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Ground cells (i, j) seen by sampled pixels of a class mask, and those pixels' classes."""
+    h, w = labels.shape
+    cam = camera.scaled(w, h) if (w, h) != (camera.width_px, camera.height_px) else camera
+    s = config.pixel_stride
+    vv, uu = np.mgrid[s // 2 : h : s, s // 2 : w : s]
+    u, v = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
+    ne, valid = ground_intersections(u, v, pose, cam, config.max_range_m)
+    i, j, inside = grid.cells(ne[:, 0], ne[:, 1])
+    keep = valid & inside
+    return i[keep], j[keep], labels[vv.ravel()[keep], uu.ravel()[keep]].astype(np.intp)
+
+
+def integrate(
+    cmap: CostMap,
+    labels: npt.NDArray[np.integer],
+    pose: Pose,
+    camera: CameraModel,
+    profile: CostProfile,
+    config: CostMapConfig,
+    time_s: float,
+) -> CostMap:
+    """Fuse one segmented keyframe (class indices, any size) taken at ``pose``."""
+    grid = cmap.grid
+    i, j, classes = project_mask(labels, pose, camera, grid, config)
+    n_cells = grid.rows * grid.cols
+    flat = i * grid.cols + j
+    count = np.bincount(flat, minlength=n_cells).astype(np.float32)
+    cost = np.bincount(flat, weights=profile.costs[classes], minlength=n_cells)
+    obstacle_ids = np.array(sorted(profile.obstacle_classes), dtype=np.intp)
+    shadow_ids = np.array(sorted(profile.shadow_classes), dtype=np.intp)
+    obstacle = np.bincount(flat, weights=np.isin(classes, obstacle_ids), minlength=n_cells)
+    shadow = np.bincount(flat, weights=np.isin(classes, shadow_ids), minlength=n_cells)
+    seen = count > 0
+    safe = np.maximum(count, 1.0)
+    shape = (grid.rows, grid.cols)
+
+    keep = 1.0
+    if config.half_life_s is not None and cmap.frames > 0:
+        keep = 0.5 ** (max(0.0, time_s - cmap.time_s) / config.half_life_s)
+
+    def fused(old: F32, observed: npt.NDArray[Any]) -> F32:
+        # One observation per cell per frame: the frame's mean for that cell.
+        return (old * keep + np.where(seen, observed / safe, 0.0).reshape(shape)).astype(np.float32)
+
+    return replace(
+        cmap,
+        cost_sum=fused(cmap.cost_sum, cost),
+        weight=(cmap.weight * keep + seen.reshape(shape)).astype(np.float32),
+        obstacle_sum=fused(cmap.obstacle_sum, obstacle),
+        shadow_sum=fused(cmap.shadow_sum, shadow),
+        time_s=max(time_s, cmap.time_s),
+        frames=cmap.frames + 1,
+    )
+
+
+@dataclass(frozen=True)
+class PlanningMap:
+    """What the planners read: cost (0..1), obstacles and clearance (metres), per cell."""
+
+    grid: GridSpec
+    cost: F32
+    obstacles: BoolGrid
+    clearance_m: F32
+
+    def __post_init__(self) -> None:
+        for arr in (self.cost, self.obstacles, self.clearance_m):
+            arr.setflags(write=False)
+
+    @functools.cached_property
+    def padded_layers(self) -> F32:
+        """(2, rows + 2, cols + 2): clearance and cost with a one-cell border holding the
+        off-map values (clearance 0, cost 1), for lookups without bounds checks."""
+        out = np.empty((2, self.grid.rows + 2, self.grid.cols + 2), np.float32)
+        out[0], out[1] = 0.0, 1.0
+        out[0, 1:-1, 1:-1] = self.clearance_m
+        out[1, 1:-1, 1:-1] = self.cost
+        out.setflags(write=False)
+        return out
+
+
+def sample_clearance_cost(
+    pmap: PlanningMap, north_m: npt.NDArray[np.float64], east_m: npt.NDArray[np.float64]
+) -> tuple[F32, F32]:
+    """Clearance (m) and cost at points of any shape, off-map = (0, 1), in one gather."""
+    g = pmap.grid
+    inv = 1.0 / g.resolution_m
+    # +1 shifts into the padded frame, where truncation equals floor for every
+    # index that can land inside; clip sends everything else to the border.
+    i = np.clip(((north_m - g.origin_north_m) * inv + 1.0).astype(np.intp), 0, g.rows + 1)
+    j = np.clip(((east_m - g.origin_east_m) * inv + 1.0).astype(np.intp), 0, g.cols + 1)
+    flat = i * (g.cols + 2) + j
+    layers = pmap.padded_layers.reshape(2, -1)
+    return layers[0].take(flat), layers[1].take(flat)
+
+
+def _distance_to(mask: BoolGrid, resolution_m: float) -> F32:
+    """Metres from each cell to the nearest True cell (inf if none)."""
+    if not mask.any():
+        return np.full(mask.shape, np.inf, np.float32)
+    free = (~mask).astype(np.uint8)
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return (dist * resolution_m).astype(np.float32)
+
+
+def planning_map_from_cost(
+    grid: GridSpec,
+    cost: npt.ArrayLike,
+    obstacles: BoolGrid,
+    shadow_sources: BoolGrid | None,
+    profile: CostProfile,
+    config: CostMapConfig,
+) -> PlanningMap:
+    """Inflate obstacles and GPS shadows into a :class:`PlanningMap`."""
+    out = np.asarray(cost, dtype=np.float32).copy()
+    if shadow_sources is not None and shadow_sources.any() and profile.shadow_radius_m > 0:
+        near = _distance_to(shadow_sources, grid.resolution_m) <= profile.shadow_radius_m
+        out = np.where(near, np.maximum(out, config.shadow_cost), out).astype(np.float32)
+    clearance = _distance_to(obstacles, grid.resolution_m)
+    blocked = obstacles | (clearance < config.inflation_m)
+    return PlanningMap(grid, out, blocked, clearance)
+
+
+def to_planning_map(cmap: CostMap, profile: CostProfile, config: CostMapConfig) -> PlanningMap:
+    """The fused map as cost with prior, obstacles and clearance."""
+    w = cmap.weight
+    cost = (cmap.cost_sum + config.prior_cost * config.prior_weight) / (w + config.prior_weight)
+    seen = w > 1e-3
+    obstacle = seen & (cmap.obstacle_sum > 0.5 * w)
+    shadow = seen & (cmap.shadow_sum > 0.5 * w)
+    return planning_map_from_cost(
+        cmap.grid, cost, cmap.static_obstacles | obstacle, shadow, profile, config
+    )
+
+
+def planning_map_from_labels(
+    labels: npt.NDArray[np.integer],
+    grid: GridSpec,
+    profile: CostProfile,
+    config: CostMapConfig,
+    static_obstacles: BoolGrid | None = None,
+) -> PlanningMap:
+    """A fully known site map: one class per cell (rows north, cols east)."""
+    if labels.shape != (grid.rows, grid.cols):
+        raise ConfigError("labels", f"shape {labels.shape} != grid ({grid.rows}, {grid.cols})")
+    cost = profile.cost_of(labels)
+    obstacles = np.isin(labels, sorted(profile.obstacle_classes))
+    if static_obstacles is not None:
+        obstacles = obstacles | static_obstacles
+    shadow = np.isin(labels, sorted(profile.shadow_classes))
+    return planning_map_from_cost(grid, cost, obstacles, shadow, profile, config)
+
+
+def sample(
+    grid: GridSpec,
+    layer: npt.NDArray[np.generic],
+    north_m: npt.ArrayLike,
+    east_m: npt.ArrayLike,
+    outside: float,
+) -> npt.NDArray[np.float64]:
+    """Nearest-cell lookup of ``layer`` at points of any shape; ``outside`` off the grid."""
+    i, j, inside = grid.cells(north_m, east_m)
+    values = layer[np.clip(i, 0, grid.rows - 1), np.clip(j, 0, grid.cols - 1)]
+    return np.where(inside, values, outside).astype(np.float64)
+
+
+def to_png(pmap: PlanningMap, path: str) -> None:
+    """Cost as a colour map (north up), obstacles black."""
+    img = cv2.applyColorMap((np.clip(pmap.cost, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET)
+    img[pmap.obstacles] = 0
+    cv2.imwrite(path, np.flipud(img))

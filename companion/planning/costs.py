@@ -1,0 +1,155 @@
+"""How much each class is to be avoided: localisation unreliability, 0 (good) to 1 (bad).
+
+The default table scores what a downward camera and a GPS receiver make of
+each surface at 20-40 m:
+
+* visual odometry needs stable texture: water and pools (no texture,
+  reflections, moving glints), windows (specular), and uniform asphalt are
+  bad; grass, dirt, gravel and vegetation are good; AR markers are the best
+  thing a camera can see;
+* moving things (cars, people, dogs, bicycles) break the static-scene
+  assumption;
+* high-rise roofs stand for GPS multipath and shadow, inflated around them
+  when a profile flags them.
+
+``paper-literal`` keeps the paper's placeholder (label index / 22) for
+comparison: label order says nothing about localisation quality.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import ConfigError
+from companion.perception.taxonomy import INDEX, NAMES, NUM_CLASSES
+
+DEFAULT_COSTS: Mapping[str, float] = {
+    "unlabeled": 0.5,
+    "paved-area": 0.8,
+    "dirt": 0.15,
+    "grass": 0.1,
+    "gravel": 0.15,
+    "water": 1.0,
+    "rocks": 0.15,
+    "pool": 1.0,
+    "vegetation": 0.2,
+    "roof": 0.4,
+    "wall": 0.5,
+    "window": 0.9,
+    "door": 0.5,
+    "fence": 0.3,
+    "fence-pole": 0.3,
+    "person": 0.7,
+    "dog": 0.7,
+    "car": 0.9,
+    "bicycle": 0.7,
+    "tree": 0.25,
+    "bald-tree": 0.25,
+    "ar-marker": 0.0,
+    "obstacle": 0.6,
+}
+
+
+@dataclass(frozen=True)
+class CostProfile:
+    """A class -> cost table with class flags.
+
+    Attributes:
+        name: profile name.
+        costs: (23,) float array in [0, 1], read-only.
+        obstacle_classes: class indices the vehicle must not fly over
+            (at flight altitude: e.g. tall structures).
+        shadow_classes: class indices whose cost is spread around them by
+            ``shadow_radius_m`` (GPS shadow of high-rise buildings).
+        shadow_radius_m: reach of that spread, metres.
+        unreliable_classes: what counts as unreliable ground when scoring a
+            flight (U-D), independent of the costs.
+    """
+
+    name: str
+    costs: npt.NDArray[np.float64]
+    obstacle_classes: frozenset[int] = frozenset()
+    shadow_classes: frozenset[int] = frozenset()
+    shadow_radius_m: float = 0.0
+    unreliable_classes: frozenset[int] = field(default_factory=frozenset)
+
+    def __post_init__(self) -> None:
+        costs = np.array(self.costs, dtype=np.float64).reshape(-1)
+        if costs.shape != (NUM_CLASSES,):
+            raise ConfigError(f"cost_profile.{self.name}.costs", f"needs {NUM_CLASSES} values")
+        if not np.all((costs >= 0.0) & (costs <= 1.0)):
+            bad = NAMES[int(np.argmax((costs < 0) | (costs > 1)))]
+            raise ConfigError(f"cost_profile.{self.name}.costs.{bad}", "must be in [0, 1]")
+        costs.setflags(write=False)
+        object.__setattr__(self, "costs", costs)
+        for attr in ("obstacle_classes", "shadow_classes", "unreliable_classes"):
+            if any(not 0 <= c < NUM_CLASSES for c in getattr(self, attr)):
+                raise ConfigError(f"cost_profile.{self.name}.{attr}", "class index out of range")
+        if self.shadow_radius_m < 0:
+            raise ConfigError(f"cost_profile.{self.name}.shadow_radius_m", "must be >= 0")
+
+    @classmethod
+    def from_names(
+        cls,
+        name: str,
+        costs: Mapping[str, float],
+        obstacle: tuple[str, ...] = (),
+        shadow: tuple[str, ...] = (),
+        shadow_radius_m: float = 0.0,
+        unreliable: tuple[str, ...] = (),
+    ) -> CostProfile:
+        unknown = (set(costs) | set(obstacle) | set(shadow) | set(unreliable)) - set(INDEX)
+        if unknown:
+            raise ConfigError(f"cost_profile.{name}", f"unknown classes {sorted(unknown)}")
+        table = np.array([costs.get(n, DEFAULT_COSTS[n]) for n in NAMES])
+        return cls(
+            name,
+            table,
+            frozenset(INDEX[n] for n in obstacle),
+            frozenset(INDEX[n] for n in shadow),
+            shadow_radius_m,
+            frozenset(INDEX[n] for n in unreliable),
+        )
+
+    def cost_of(self, labels: npt.NDArray[np.integer]) -> npt.NDArray[np.float64]:
+        """Per-pixel cost of a class-index image."""
+        return np.asarray(self.costs[np.clip(labels, 0, NUM_CLASSES - 1)], dtype=np.float64)
+
+
+_BAXALL_UNRELIABLE = ("paved-area", "car")
+_SINGAPORE_UNRELIABLE = ("paved-area", "water", "pool")
+
+PROFILES: dict[str, CostProfile] = {
+    "default": CostProfile.from_names(
+        "default", DEFAULT_COSTS, unreliable=("paved-area", "car", "water", "pool")
+    ),
+    "baxall": CostProfile.from_names(
+        "baxall", {**DEFAULT_COSTS, "paved-area": 0.9, "car": 1.0}, unreliable=_BAXALL_UNRELIABLE
+    ),
+    "singapore": CostProfile.from_names(
+        "singapore",
+        {**DEFAULT_COSTS, "roof": 0.9},
+        shadow=("roof",),
+        shadow_radius_m=25.0,
+        unreliable=_SINGAPORE_UNRELIABLE,
+    ),
+    "paper-literal": CostProfile(
+        "paper-literal",
+        np.arange(NUM_CLASSES) / (NUM_CLASSES - 1),
+        unreliable_classes=frozenset(INDEX[n] for n in ("paved-area", "car", "water", "pool")),
+    ),
+}
+
+
+def get_profile(name: str) -> CostProfile:
+    """A named profile; ConfigError lists the names."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ConfigError(
+            "cost_profile", f"unknown {name!r}; known: {', '.join(PROFILES)}"
+        ) from None
