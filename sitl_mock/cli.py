@@ -115,7 +115,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="never answer this MAV_CMD",
     )
     faults.add_argument("--seed", type=int, default=0)
+
+    world = sub.add_parser("world", help="generate or show worlds")
+    wsub = world.add_subparsers(dest="world_command", required=True)
+    gen = wsub.add_parser("generate", help="seeded procedural world")
+    gen.add_argument("--preset", choices=["baxall", "singapore", "random"], required=True)
+    gen.add_argument("--seed", type=int, default=1)
+    gen.add_argument("--size-m", type=float, default=160.0)
+    gen.add_argument("--mpp", type=float, default=None, help="metres per pixel")
+    gen.add_argument("--out", type=Path, required=True)
+    show = wsub.add_parser("show", help="orthophoto beside labels, legend and scale bar")
+    show.add_argument("world_dir", type=Path)
+    show.add_argument("--out", type=Path, required=True)
     return parser
+
+
+def _world(args: argparse.Namespace) -> int:
+    from sitl_mock.world import load_world, save_world
+    from sitl_mock.worldgen import generate
+    from sitl_mock.worldshow import show
+
+    if args.world_command == "generate":
+        world = generate(args.preset, args.seed, args.size_m, args.mpp)
+        save_world(world, args.out)
+        print(
+            f"wrote {args.out}: {world.labels.shape[1]}x{world.labels.shape[0]} px at "
+            f"{world.metres_per_pixel} m/px"
+        )
+    else:
+        show(load_world(args.world_dir), args.out)
+        print(f"wrote {args.out}")
+    return 0
 
 
 def config_from_args(args: argparse.Namespace) -> VehicleConfig:
@@ -171,6 +201,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if args.command == "world":
+        try:
+            return _world(args)
+        except ValueError as exc:
+            print(f"sitl-mock: {exc}", file=sys.stderr)
+            return 2
     if args.command == "run":
         try:
             config = config_from_args(args)

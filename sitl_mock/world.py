@@ -207,8 +207,8 @@ def save_world(world: World, folder: Path) -> None:
     meta = {
         "name": world.name,
         "preset": world.preset,
-        "seed": world.seed,
-        "metres_per_pixel": world.metres_per_pixel,
+        "seed": None if world.seed is None else int(world.seed),
+        "metres_per_pixel": float(world.metres_per_pixel),
         "size_m": {"north": world.size_north_m, "east": world.size_east_m},
         "origin": {
             "lat_deg": world.origin_lat_deg,
@@ -219,7 +219,10 @@ def save_world(world: World, folder: Path) -> None:
         "gps_shadow": {"min_height_m": world.shadow_height_m, "radius_m": world.shadow_radius_m},
         "drift": {k: getattr(world.drift, k) for k in DriftParams.__dataclass_fields__},
         "buildings": [
-            {"polygon": [list(p) for p in b.polygon_ne_m], "height_m": b.height_m}
+            {
+                "polygon": [[round(float(x), 3) for x in p] for p in b.polygon_ne_m],
+                "height_m": round(float(b.height_m), 2),
+            }
             for b in world.buildings
         ],
     }

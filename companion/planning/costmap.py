@@ -259,6 +259,11 @@ class PlanningMap:
             arr.setflags(write=False)
 
     @functools.cached_property
+    def derived(self) -> dict[Any, Any]:
+        """Products computed from this (immutable) map once, keyed by their parameters."""
+        return {}
+
+    @functools.cached_property
     def padded_layers(self) -> F32:
         """(2, rows + 2, cols + 2): clearance and cost with a one-cell border holding the
         off-map values (clearance 0, cost 1), for lookups without bounds checks."""

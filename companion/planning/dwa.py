@@ -10,8 +10,9 @@ One planning cycle, every step its own function:
 4. :func:`score` – the terms, each normalised to [0, 1]:
    heading H (facing the target at the end), clearance D (distance to the
    nearest obstacle), velocity V (v / v_max), and the paper's semantic term
-   C = sum_k exp(-0.2 t_k) f(x_k, y_k) / sum_k exp(-0.2 t_k), the discounted
-   cost met along the trajectory;
+   C = (v / v_max) sum_k exp(-0.2 t_k) f(x_k, y_k) / sum_k exp(-0.2 t_k), the
+   discounted cost met along the trajectory, in proportion to the ground it covers
+   (an average alone would make hovering the cheapest way to avoid cost);
 5. :func:`choose` – G = a H + b D + c V - e C over the admissible samples
    (no collision, able to brake before an obstacle). The paper writes + e C;
    C is a cost, so it counts against a trajectory. e = 0 is plain DWA.
@@ -46,9 +47,9 @@ class DwaConfig:
     horizon_steps: int = 30
     samples: int = 1000
     heading_weight: float = 1.0
-    clearance_weight: float = 0.3
-    velocity_weight: float = 0.3
-    semantic_weight: float = 1.5
+    clearance_weight: float = 0.2
+    velocity_weight: float = 0.6
+    semantic_weight: float = 0.6
     discount_per_s: float = 0.2
     robot_radius_m: float = 1.0
     clearance_cap_m: float = 10.0
@@ -235,7 +236,10 @@ def score(
 
     velocity = rolls.speed_m_s / cfg.max_speed_m_s
     discount = np.exp(-cfg.discount_per_s * rolls.times_s)
-    semantic = (cost @ (discount / discount.sum()).astype(np.float32)).astype(np.float64)
+    # Cost met along the trajectory: discounted mean cost times the ground covered
+    # (v / v_max), so that hovering in place is not the cheapest way to avoid cost.
+    mean_cost = (cost @ (discount / discount.sum()).astype(np.float32)).astype(np.float64)
+    semantic = mean_cost * velocity
 
     objective = (
         cfg.heading_weight * heading

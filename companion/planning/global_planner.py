@@ -169,8 +169,12 @@ def plan_path(
     cfg: GlobalConfig,
 ) -> GlobalPath:
     """A* from start to goal on the widened, coarsened map, smoothed on the widened one."""
-    pmap = widen_cost(pmap, cfg.cost_margin_m)
-    grid, cost, blocked = coarsen(pmap, cfg.cell_m)
+    key = (cfg.cost_margin_m, cfg.cell_m)
+    cache = pmap.derived
+    if key not in cache:  # once per map: replans from new positions reuse it
+        wide = widen_cost(pmap, cfg.cost_margin_m)
+        cache[key] = (wide, *coarsen(wide, cfg.cell_m))
+    pmap, grid, cost, blocked = cache[key]
     si, sj, s_in = grid.cells(start_ne_m[0], start_ne_m[1])
     gi, gj, g_in = grid.cells(goal_ne_m[0], goal_ne_m[1])
     if not (bool(s_in) and bool(g_in)):

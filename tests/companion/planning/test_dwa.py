@@ -113,10 +113,13 @@ def test_semantic_term_is_the_discounted_mean_cost():
     v, w = np.array([1.0]), np.array([0.0])
     rolls = rollout(state, v, w, CFG)
     s = score(rolls, pmap, (50, 10), CFG)
-    assert s.semantic[0] == pytest.approx(0.1, abs=1e-6)  # all in the west half
+    # Mean cost 0.1 (all in the west half), times the ground covered: v / v_max.
+    assert s.semantic[0] == pytest.approx(0.1 * 1.0 / CFG.max_speed_m_s, abs=1e-6)
     state_e = DwaState(30, 40, 0.0, 1.0, 0.0)
     s_e = score(rollout(state_e, v, w, CFG), pmap, (50, 40), CFG)
-    assert s_e.semantic[0] == pytest.approx(1.0)
+    assert s_e.semantic[0] == pytest.approx(1.0 / CFG.max_speed_m_s)
+    hover = score(rollout(state_e, np.array([0.0]), w, CFG), pmap, (50, 40), CFG)
+    assert hover.semantic[0] == 0.0
 
 
 def test_golden_decision():
@@ -127,7 +130,8 @@ def test_golden_decision():
     assert d.chosen_index == 950
     assert d.speed_m_s == pytest.approx(1.7, abs=1e-9)
     assert d.yawrate_rad_s == pytest.approx(-0.10943951023931953, abs=1e-9)
-    assert d.best[0].objective == pytest.approx(0.8921691432802277, abs=1e-6)
+    assert d.best[0].objective == pytest.approx(1.044169145135422, abs=1e-6)
+    assert d.best[0].semantic == pytest.approx(0.04250000063329935, abs=1e-7)
     assert d.best[0].heading == pytest.approx(0.6146691455154019, abs=1e-6)
 
 
