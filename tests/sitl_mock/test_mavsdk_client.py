@@ -105,11 +105,12 @@ async def test_heartbeat_loss_is_reported_and_recovered() -> None:
         mock_vehicle("px4", tcp_links=0) as mock,
         connected(mock.endpoints[0].mavsdk_url) as system,
     ):
-        await wait_for_value(system.is_connected, bool, 5.0, "connected")
+        assert await wait_for_value(system.is_connected, bool, 5.0, "connected") is True
         mock.vehicle.stop_heartbeats()
-        await wait_for_value(system.is_connected, lambda c: not c, 6.0, "link lost")
+        lost = await wait_for_value(system.is_connected, lambda c: not c, 6.0, "link lost")
+        assert lost is False
         mock.vehicle.resume_heartbeats()
-        await wait_for_value(system.is_connected, bool, 5.0, "reconnected")
+        assert await wait_for_value(system.is_connected, bool, 5.0, "reconnected") is True
 
 
 async def test_arming_refused_until_estimate_ready() -> None:
