@@ -131,15 +131,10 @@ class RunningMock:
         return self.thread.vehicle
 
 
-def _plan_links(udp_links: int, tcp_links: int) -> tuple[list[LinkSpec], list[int]]:
-    specs: list[LinkSpec] = []
-    udp_ports: list[int] = []
-    for _ in range(udp_links):
-        port = free_udp_port()
-        udp_ports.append(port)
-        specs.append(LinkSpec("udpout", "127.0.0.1", port))
+def _plan_links(udp_links: int, tcp_links: int) -> list[LinkSpec]:
+    specs = [LinkSpec("udpout", "127.0.0.1", free_udp_port()) for _ in range(udp_links)]
     specs.extend(LinkSpec("tcpin", "127.0.0.1", 0) for _ in range(tcp_links))
-    return specs, udp_ports
+    return specs
 
 
 def _endpoints(specs: list[LinkSpec], bound: list[int | None]) -> Iterator[ClientEndpoint]:
@@ -169,7 +164,7 @@ async def mock_vehicle(
     TCP links listen on a free port. ``config`` supplies everything else (its
     ``links`` and ``flavour`` are replaced).
     """
-    specs, _ = _plan_links(udp_links, tcp_links)
+    specs = _plan_links(udp_links, tcp_links)
     base = config or VehicleConfig(links=tuple(specs))
     cfg = replace(base, flavour=Flavour(flavour), links=tuple(specs))
     thread = VehicleThread(cfg, error_model)

@@ -20,7 +20,6 @@ Fill one from a real site: orthophoto and a label raster of the same size
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -233,7 +232,3 @@ def save_world(world: World, folder: Path) -> None:
     if world.heights_m.any():
         cm = np.clip(np.round(world.heights_m * 100.0), 0, 65535).astype(np.uint16)
         cv2.imwrite(str(folder / "heights.png"), cm, png)
-
-
-def world_distance(a_ne: tuple[float, float], b_ne: tuple[float, float]) -> float:
-    return math.hypot(a_ne[0] - b_ne[0], a_ne[1] - b_ne[1])

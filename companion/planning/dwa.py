@@ -23,7 +23,7 @@ One planning cycle, every step its own function:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -87,8 +87,6 @@ class DwaConfig:
     @property
     def plain(self) -> DwaConfig:
         """The paper's baseline: the same planner without the semantic term."""
-        from dataclasses import replace
-
         return replace(self, semantic_weight=0.0)
 
 

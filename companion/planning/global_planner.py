@@ -138,7 +138,7 @@ def _segment_cost(pmap: PlanningMap, a: Array, b: Array, k: float) -> tuple[floa
     s = np.linspace(0.0, 1.0, n)
     pts = a[None, :] + s[:, None] * (b - a)[None, :]
     c = sample(pmap.grid, pmap.cost, pts[:, 0], pts[:, 1], 1.0)
-    hit = sample(pmap.grid, pmap.obstacles.astype(np.float64), pts[:, 0], pts[:, 1], 1.0)
+    hit = sample(pmap.grid, pmap.obstacles, pts[:, 0], pts[:, 1], 1.0)
     return length * (1.0 + k * float(c.mean())), bool(hit.max() > 0.5)
 
 
