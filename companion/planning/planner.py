@@ -77,6 +77,7 @@ class PlannerOutput:
     budget_adapted: bool
     cycle_s: float
     at_goal: bool
+    global_s: float = 0.0
 
 
 def step(
@@ -85,8 +86,12 @@ def step(
     cfg: PlannerConfig,
     clock: Callable[[], float] = time.perf_counter,
 ) -> PlannerOutput:
-    """One planning cycle (see the module docstring)."""
-    t0 = clock()
+    """One planning cycle (see the module docstring).
+
+    The budget controller times the local (DWA) part only; a global replan is
+    timed apart, in ``global_s``.
+    """
+    t_global = clock()
     v = inputs.vehicle
     here = (v.north_m, v.east_m)
     goal = inputs.goal_ne_m
@@ -104,6 +109,8 @@ def step(
             )
         if path.found:
             target = lookahead_point(path, here, cfg.global_planner.lookahead_m)
+    t0 = clock()
+    global_s = t0 - t_global
     near_goal = math.hypot(target[0] - goal[0], target[1] - goal[1]) < 1e-6
     samples = state.samples or cfg.local.samples
     decision = plan(v, inputs.pmap, target, cfg.local, samples=samples, arrive=near_goal)
@@ -121,4 +128,5 @@ def step(
         adapted,
         elapsed,
         at_goal,
+        global_s,
     )

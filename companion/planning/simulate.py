@@ -8,7 +8,7 @@ the flight is scored by the world's own definition of unreliable ground.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -54,7 +54,12 @@ def fly(
     max_time_s: float = 300.0,
     physics_hz: float = 100.0,
 ) -> Flight:
-    """Fly from start to goal; stop at the goal or at ``max_time_s``."""
+    """Fly from start to goal; stop at the goal or at ``max_time_s``.
+
+    The compute-budget controller is switched off (the configured sample count is
+    used every cycle) so that a flight repeats exactly, whatever the machine's load.
+    """
+    cfg = replace(cfg, adapt_budget=False)
     limits = KinematicLimits(
         max_speed_xy_m_s=cfg.dwa.max_speed_m_s + 1.0, yawspeed_max_rad_s=cfg.dwa.max_yawrate_rad_s
     )
