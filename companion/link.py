@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import enum
 import logging
 import math
 from dataclasses import dataclass
@@ -179,6 +180,7 @@ class VehicleLink:
         except TimeoutError as exc:
             raise VehicleRefused(action, f"no answer within {timeout_s} s") from exc
         except Exception as exc:
-            if type(exc).__name__.endswith("Error") and hasattr(exc, "_result"):
-                raise VehicleRefused(action, str(exc._result.result)) from exc
-            raise VehicleRefused(action, str(exc)) from exc
+            # MAVSDK's plugin errors carry the autopilot's answer as an enum in .result.
+            result = getattr(exc, "result", None)
+            reason = result.name if isinstance(result, enum.Enum) else str(exc)
+            raise VehicleRefused(action, reason) from exc

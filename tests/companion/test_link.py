@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
 
-from companion import ConfigError, LinkError
+from companion import ConfigError, LinkError, VehicleRefused
 from companion.link import LinkConfig, VehicleLink
 from sitl_mock import mock_vehicle
 from sitl_mock.modes import Behaviour
@@ -65,3 +65,19 @@ async def test_error_inside_the_link_is_the_failsafe_path(flavour: str) -> None:
         await asyncio.sleep(3.0)
         assert float(np.linalg.norm(vehicle.truth.velocity_ned_m_s)) < 0.2
         assert vehicle.armed and not vehicle.truth.on_ground
+
+
+async def test_refusal_carries_the_autopilots_answer() -> None:
+    from sitl_mock import LinkSpec, VehicleConfig
+
+    never_ready = VehicleConfig(
+        links=(LinkSpec("tcpin", "127.0.0.1", 0),), estimator_ready_s=3600.0
+    )
+    async with (
+        mock_vehicle("px4", tcp_links=0, config=never_ready) as mock,
+        VehicleLink(LinkConfig(mock.endpoints[0].mavsdk_url)) as link,
+    ):
+        with pytest.raises(VehicleRefused) as info:
+            await link.call("arm", link.action.arm())
+    assert info.value.action == "arm"
+    assert info.value.result == "COMMAND_DENIED"
