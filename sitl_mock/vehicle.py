@@ -829,9 +829,9 @@ class MockVehicle:
             # PX4 keeps the latest setpoint while not yet in OFFBOARD; it is flown
             # from the moment the mode is entered.
             self._setpoint = sp
-            self._hold_yaw = (
-                None if sp.yaw_rad is None and sp.yawspeed_rad_s is None else (self._hold_yaw)
-            )
+            if sp.yaw_rad is not None or sp.yawspeed_rad_s is not None:
+                # Yaw is commanded: the heading to hold is latched again once it stops.
+                self._hold_yaw = None
 
     def _on_request_data_stream(self, channel: Channel, msg: Any) -> None:
         group = tm.DATA_STREAM_GROUPS.get(int(msg.req_stream_id), ())

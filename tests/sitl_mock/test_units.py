@@ -116,3 +116,28 @@ def test_setpoint_frames_follow_the_spec():
     assert np.allclose(sp.position_ned_m, (10.0, 1.0, -5.0), atol=1e-9)
     assert sp.velocity_ned_m_s is None
     assert decode_setpoint(_Msg(mavlink.MAV_FRAME_GLOBAL, 0x0DF8), 1.0, facing_east) is None
+
+
+def test_velocity_only_setpoints_hold_the_heading_yaw_commands_release_it():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl_mock import LinkSpec, VehicleConfig
+    from sitl_mock.modes import Behaviour, mode_for
+    from sitl_mock.vehicle import MockVehicle
+
+    v = MockVehicle(VehicleConfig(links=(LinkSpec("udpin", "127.0.0.1", 0),)))
+    v.armed = True
+    v.mode = mode_for(Flavour.PX4, Behaviour.OFFBOARD)
+    v.truth = VehicleState(position_ned_m=(0, 0, -10), yaw_rad=1.0, on_ground=False)
+    velocity_only = _Msg(mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7, vx=1.0)
+    v._on_set_position_target_local_ned(None, velocity_only)
+    assert v._control().yawspeed_rad_s == pytest.approx(0.0)
+    v.truth = VehicleState(position_ned_m=(0, 0, -10), yaw_rad=1.2, on_ground=False)  # pushed
+    v._on_set_position_target_local_ned(None, velocity_only)
+    assert v._control().yawspeed_rad_s < -0.1, "turns back to the held heading"
+    v._on_set_position_target_local_ned(
+        None, _Msg(mavlink.MAV_FRAME_BODY_NED, 0x05C7, yaw_rate=0.0)
+    )
+    v._control()
+    v._on_set_position_target_local_ned(None, velocity_only)
+    assert v._control().yawspeed_rad_s == pytest.approx(0.0), "holds the heading it has now"
