@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -365,3 +366,52 @@ def to_png(pmap: PlanningMap, path: str) -> None:
     img = cv2.applyColorMap((np.clip(pmap.cost, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET)
     img[pmap.obstacles] = 0
     cv2.imwrite(path, np.flipud(img))
+
+
+def _shifted(layer: npt.NDArray[Any], di: int, dj: int, fill: Any) -> npt.NDArray[Any]:
+    """``layer`` moved by (-di, -dj) cells: out[i, j] = layer[i + di, j + dj], else ``fill``."""
+    rows, cols = layer.shape
+    out = np.full_like(layer, fill)
+    src_i = slice(max(di, 0), min(rows, rows + di))
+    src_j = slice(max(dj, 0), min(cols, cols + dj))
+    dst_i = slice(max(-di, 0), min(rows, rows - di))
+    dst_j = slice(max(-dj, 0), min(cols, cols - dj))
+    out[dst_i, dst_j] = layer[src_i, src_j]
+    return out
+
+
+def recentre(
+    cmap: CostMap,
+    centre_ne_m: tuple[float, float],
+    margin_m: float,
+    static: Callable[[GridSpec], BoolGrid] | None = None,
+) -> CostMap:
+    """The rolling window: move the grid so ``centre_ne_m`` is near its middle, once it
+    comes within ``margin_m`` of an edge; otherwise return ``cmap`` itself.
+
+    The grid moves by whole cells, so surviving evidence keeps its exact cells;
+    cells entering the window hold no evidence. ``static`` rebuilds the static
+    layer for the new grid (e.g. ``functools.partial(static_layer, geofence_ne_m=...)``);
+    None shifts the old one and leaves entering cells free.
+    """
+    g = cmap.grid
+    n_lo, e_lo = g.origin_north_m, g.origin_east_m
+    n_hi, e_hi = n_lo + g.rows * g.resolution_m, e_lo + g.cols * g.resolution_m
+    n, e = centre_ne_m
+    if min(n - n_lo, n_hi - n, e - e_lo, e_hi - e) >= margin_m:
+        return cmap
+    di = round((n - (n_lo + n_hi) / 2) / g.resolution_m)
+    dj = round((e - (e_lo + e_hi) / 2) / g.resolution_m)
+    grid = replace(
+        g, origin_north_m=n_lo + di * g.resolution_m, origin_east_m=e_lo + dj * g.resolution_m
+    )
+    statics = static(grid) if static is not None else _shifted(cmap.static_obstacles, di, dj, False)
+    return replace(
+        cmap,
+        grid=grid,
+        cost_sum=_shifted(cmap.cost_sum, di, dj, 0.0),
+        weight=_shifted(cmap.weight, di, dj, 0.0),
+        obstacle_sum=_shifted(cmap.obstacle_sum, di, dj, 0.0),
+        shadow_sum=_shifted(cmap.shadow_sum, di, dj, 0.0),
+        static_obstacles=statics,
+    )

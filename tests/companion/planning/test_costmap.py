@@ -9,6 +9,7 @@ from companion.planning.costmap import (
     GridSpec,
     empty_costmap,
     integrate,
+    recentre,
     static_layer,
     to_planning_map,
 )
@@ -108,3 +109,25 @@ def test_profiles() -> None:
     assert get_profile("paper-literal").costs[11] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="cost_profile"):
         get_profile("nope")
+
+
+def test_rolling_window_keeps_evidence_in_its_world_cells() -> None:
+    grid = GridSpec(0.0, 0.0, 1.0, 40, 40)
+    camera = CameraModel(160, 120)
+    cfg = CostMapConfig(pixel_stride=4)
+    prof = get_profile("default")
+    water = np.full((120, 160), 5, np.uint8)
+    m1 = integrate(empty_costmap(grid), water, Pose(20.0, 20.0, -10.0), camera, prof, cfg, 0.0)
+    assert recentre(m1, (20.0, 20.0), 5.0) is m1  # well inside: nothing moves
+    fence = [(-100, -100), (-100, 100), (100, 100), (100, -100)]
+    m2 = recentre(m1, (37.3, 21.0), 5.0, static=lambda g: static_layer(g, fence))
+    assert m2.grid.origin_north_m == 17.0 and m2.grid.origin_east_m == 1.0
+    n, e = np.broadcast_arrays(*grid.centre(np.arange(40)[:, None], np.arange(40)[None, :]))
+    i2, j2, inside = m2.grid.cells(n, e)
+    both = inside & (m1.weight > 0)
+    assert both.any()
+    assert np.array_equal(m2.weight[i2[both], j2[both]], m1.weight[both])
+    assert np.array_equal(m2.cost_sum[i2[both], j2[both]], m1.cost_sum[both])
+    assert m2.weight[-17:, :].sum() == 0  # entered the window: no evidence yet
+    assert not m2.static_obstacles.any()
+    assert m1.grid.origin_north_m == 0.0  # input untouched
