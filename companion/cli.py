@@ -11,6 +11,7 @@ from pathlib import Path
 
 from companion.errors import CompanionError
 from companion.link import LinkConfig, VehicleLink
+from companion.perception import cli as perception_cli
 
 
 async def _link_check(url: str, timeout_s: float) -> int:
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--cost-profile", default="default")
     plan.add_argument("--out", type=Path, required=True)
     plan.add_argument("--max-time-s", type=float, default=400.0)
+    perception_cli.add_parsers(sub)
     return parser
 
 
@@ -103,6 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _plan(args)
         if args.command == "demo":
             return asyncio.run(_demo(args.mission, args.flavour))
+        if args.command in ("train", "eval", "export"):
+            return perception_cli.run(args)
     except CompanionError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -12,6 +13,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.perception.camera import CameraModel
+from sitl_mock.camera_server import CameraServerConfig
 from sitl_mock.faults import FaultPlan, TimeWindow
 from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Flavour
@@ -50,6 +53,22 @@ def _home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(p) for p in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected two numbers, A,B") from exc
+    return a, b
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(p) for p in text.lower().split("x"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT") from exc
+    return w, h
+
+
 def _link(text: str) -> LinkSpec:
     try:
         return LinkSpec.parse(text)
@@ -84,6 +103,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     run.add_argument("--estimator-ready-s", type=float, default=2.0)
     run.add_argument("--truth-log", type=Path, help="CSV of truth beside estimate")
+    scene = run.add_argument_group("world, camera and drift")
+    scene.add_argument("--world", type=Path, help="world folder (see README: world format)")
+    scene.add_argument(
+        "--world-home",
+        type=_pair,
+        metavar="NORTH,EAST",
+        help="home in world metres (default: centre)",
+    )
+    scene.add_argument("--camera-port", type=int, help="serve the camera over HTTP (0 = free port)")
+    scene.add_argument("--camera-host", default="127.0.0.1")
+    scene.add_argument("--camera-rate-hz", type=float, default=15.0)
+    scene.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
+    scene.add_argument("--camera-hfov-deg", type=float, default=70.0)
+    scene.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    scene.add_argument("--no-drift", action="store_true", help="publish the truth (zero drift)")
+    scene.add_argument("--drift-seed", type=int, default=0)
     faults = run.add_argument_group("fault injection")
     faults.add_argument("--packet-loss", type=float, default=0.0, help="probability 0..1")
     faults.add_argument("--latency-ms", type=float, default=0.0)
@@ -115,6 +150,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="never answer this MAV_CMD",
     )
     faults.add_argument("--seed", type=int, default=0)
+
+    dataset = sub.add_parser("dataset", help="render image/mask pairs from a world for training")
+    dataset.add_argument("--world", type=Path, required=True)
+    dataset.add_argument("--frames", type=int, required=True)
+    dataset.add_argument("--out", type=Path, required=True)
+    dataset.add_argument("--seed", type=int, default=0)
+    dataset.add_argument("--camera-size", type=_size, default=(768, 512), metavar="WIDTHxHEIGHT")
+    dataset.add_argument("--camera-hfov-deg", type=float, default=70.0)
+    dataset.add_argument("--altitude-m", type=_pair, default=(20.0, 40.0), metavar="MIN,MAX")
+    dataset.add_argument("--max-tilt-deg", type=float, default=8.0)
 
     world = sub.add_parser("world", help="generate or show worlds")
     wsub = world.add_subparsers(dest="world_command", required=True)
@@ -159,7 +204,27 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         ignored_commands=frozenset(args.ignore),
         seed=args.seed,
     )
+    camera = None
+    if args.camera_port is not None:
+        width, height = args.camera_size
+        camera = CameraServerConfig(
+            host=args.camera_host,
+            port=args.camera_port,
+            rate_hz=args.camera_rate_hz,
+            camera=CameraModel(
+                width,
+                height,
+                math.radians(args.camera_hfov_deg),
+                math.radians(args.camera_pitch_deg),
+            ),
+            seed=args.seed,
+        )
     return VehicleConfig(
+        world=args.world,
+        world_home_ne_m=args.world_home,
+        camera=camera,
+        drift=not args.no_drift,
+        drift_seed=args.drift_seed,
         flavour=args.flavour,
         links=tuple(args.link),
         home_lat_deg=lat,
@@ -192,6 +257,9 @@ async def run_until_signalled(config: VehicleConfig) -> None:
         for spec, port in zip(config.links, vehicle.bound_ports, strict=True)
     )
     print(f"sitl-mock {config.flavour.value} ready: {ports}", flush=True)
+    if vehicle.camera_server is not None:
+        server = vehicle.camera_server
+        print(f"camera: http://{server.config.host}:{server.port}/stream.mjpg", flush=True)
     await run
 
 
@@ -201,6 +269,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if args.command == "dataset":
+        from sitl_mock.dataset import DatasetConfig, write_dataset
+
+        try:
+            width, height = args.camera_size
+            cfg = DatasetConfig(
+                frames=args.frames,
+                seed=args.seed,
+                camera=CameraModel(width, height, math.radians(args.camera_hfov_deg)),
+                altitude_m=args.altitude_m,
+                max_tilt_rad=math.radians(args.max_tilt_deg),
+            )
+            count = write_dataset(args.world, args.out, cfg)
+        except ValueError as exc:
+            print(f"sitl-mock: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {count} image/mask pairs to {args.out}")
+        return 0
     if args.command == "world":
         try:
             return _world(args)

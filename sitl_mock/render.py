@@ -9,6 +9,7 @@ frame, so a frame repeats exactly for the same seed and index.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -107,6 +108,49 @@ def motion_blur(
     return np.asarray(cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE), np.uint8)
 
 
+@functools.lru_cache(maxsize=8)
+def _noise_bank(height: int, width: int, std: float, seed: int) -> npt.NDArray[np.int16]:
+    """Gaussian noise, rounded, with ``_NOISE_MARGIN`` spare rows to slide over.
+
+    Drawing 640x480x3 normals costs more than the whole warp; a frame takes a
+    seeded slice of this bank instead, which is as noisy and as repeatable.
+    """
+    rng = np.random.default_rng([seed, height, width])
+    return np.round(rng.normal(0.0, std, (height + _NOISE_MARGIN, width, 3))).astype(np.int16)
+
+
+_NOISE_MARGIN = 64
+
+
+def _sensor_effects(
+    frame: Frame,
+    velocity_ne_m_s: tuple[float, float],
+    camera: CameraModel,
+    effects: CameraEffects,
+    rng: np.random.Generator,
+    seed: int,
+) -> U8:
+    rgb = motion_blur(frame.rgb, velocity_ne_m_s, frame.pose, camera, effects.exposure_s)
+    gain = float(rng.uniform(*effects.gain_range))
+    img = np.asarray(cv2.convertScaleAbs(rgb, alpha=gain), np.uint8)
+    if effects.noise_std > 0:
+        h, w = img.shape[:2]
+        bank = _noise_bank(h, w, float(effects.noise_std), seed)
+        row = int(rng.integers(0, _NOISE_MARGIN + 1))
+        img = np.asarray(cv2.add(img, bank[row : row + h], dtype=cv2.CV_8U), np.uint8)
+    return img
+
+
+def encode_jpeg(rgb: U8, quality: int) -> bytes:
+    """RGB image to JPEG bytes."""
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
+    if not ok:
+        raise ValueError("encode_jpeg: OpenCV could not encode the image")
+    return bytes(buf)
+
+
 def apply_effects(
     frame: Frame,
     velocity_ne_m_s: tuple[float, float],
@@ -117,22 +161,31 @@ def apply_effects(
 ) -> Frame:
     """Noise, blur, exposure and JPEG, deterministic for (seed, index)."""
     rng = np.random.default_rng([seed, index])
-    rgb = motion_blur(frame.rgb, velocity_ne_m_s, frame.pose, camera, effects.exposure_s)
-    gain = rng.uniform(*effects.gain_range)
-    out = rgb.astype(np.float32) * gain
-    if effects.noise_std > 0:
-        out += rng.normal(0.0, effects.noise_std, out.shape).astype(np.float32)
-    img = np.clip(out, 0, 255).astype(np.uint8)
+    img = _sensor_effects(frame, velocity_ne_m_s, camera, effects, rng, seed)
     if effects.jpeg_quality is not None:
-        ok, buf = cv2.imencode(
-            ".jpg",
-            cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
-            [cv2.IMWRITE_JPEG_QUALITY, effects.jpeg_quality],
+        decoded = cv2.imdecode(
+            np.frombuffer(encode_jpeg(img, effects.jpeg_quality), np.uint8), cv2.IMREAD_COLOR
         )
-        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
         if decoded is not None:
             img = np.asarray(cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB), np.uint8)
     return Frame(img, frame.labels, frame.pose)
+
+
+def render_jpeg(
+    world: World,
+    pose: Pose,
+    camera: CameraModel,
+    effects: CameraEffects,
+    velocity_ne_m_s: tuple[float, float] = (0.0, 0.0),
+    seed: int = 0,
+    index: int = 0,
+) -> tuple[bytes, Frame]:
+    """What a camera sends: the view with effects as JPEG bytes (quality 85 when the
+    effects give none), and the clean frame with its labels."""
+    frame = render_clean(world, pose, camera)
+    rng = np.random.default_rng([seed, index])
+    img = _sensor_effects(frame, velocity_ne_m_s, camera, effects, rng, seed)
+    return encode_jpeg(img, effects.jpeg_quality or 85), frame
 
 
 def render(

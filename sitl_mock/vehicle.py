@@ -21,7 +21,10 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.perception.camera import CameraModel
 from sitl_mock import telemetry as tm
+from sitl_mock.camera_server import CameraServer, CameraServerConfig
+from sitl_mock.drift import Placement, VisualDrift
 from sitl_mock.dynamics import (
     KinematicLimits,
     MotionCommand,
@@ -42,6 +45,7 @@ from sitl_mock.faults import FaultPlan, TimeWindow, close_windows
 from sitl_mock.links import Channel, Link, LinkSpec
 from sitl_mock.modes import Behaviour, Flavour, Mode, decode_do_set_mode, mode_by_custom, mode_for
 from sitl_mock.params import ParamStore
+from sitl_mock.world import load_world
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +95,14 @@ class VehicleConfig:
         system_id, component_id: MAVLink identity.
         limits: airframe envelope; speeds are also capped by the flavour's params.
         battery_cells: LiPo cells in series.
+        world: world folder the vehicle flies over; None flies over nothing (no
+            camera, no view-dependent drift). With a world, home's latitude and
+            longitude come from the world's origin and ``world_home_ne_m``.
+        world_home_ne_m: home in world metres (north, east); None = world centre.
+        camera: camera server settings; None serves no camera (needs ``world``).
+        drift: True for the view-dependent drift of :mod:`sitl_mock.drift` (needs
+            ``world``); False publishes the truth.
+        drift_seed: seed of the drift's random walk.
     """
 
     flavour: Flavour = Flavour.PX4
@@ -109,6 +121,11 @@ class VehicleConfig:
     component_id: int = 1
     limits: KinematicLimits = field(default_factory=KinematicLimits)
     battery_cells: int = 4
+    world: Path | None = None
+    world_home_ne_m: tuple[float, float] | None = None
+    camera: CameraServerConfig | None = None
+    drift: bool = True
+    drift_seed: int = 0
 
     def __post_init__(self) -> None:
         if not self.links:
@@ -127,6 +144,8 @@ class VehicleConfig:
             raise ValueError("VehicleConfig.system_id/component_id: must be 1..255")
         if not 1 <= self.battery_cells <= 10:
             raise ValueError(f"VehicleConfig.battery_cells: 1..10, got {self.battery_cells}")
+        if self.world is None and (self.camera is not None or self.world_home_ne_m is not None):
+            raise ValueError("VehicleConfig.camera/world_home_ne_m: need a world")
 
 
 @dataclass(frozen=True)
@@ -206,11 +225,34 @@ class MockVehicle:
     def __init__(
         self, config: VehicleConfig, error_model: EstimationErrorModel | None = None
     ) -> None:
+        self.placement: Placement | None = None
+        if config.world is not None:
+            world = load_world(config.world)
+            home = config.world_home_ne_m
+            self.placement = Placement.centre(world) if home is None else Placement(world, *home)
+            lat, lon = self.placement.home_geodetic()
+            config = replace(
+                config, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=world.origin_alt_m
+            )
         self.config = config
         self.flavour = config.flavour
         self.params = ParamStore(config.flavour, config.param_overrides)
         self._faults = config.faults
+        if error_model is None and self.placement is not None and config.drift:
+            error_model = VisualDrift(
+                self.placement,
+                config.camera.camera if config.camera else CameraModel(),
+                seed=config.drift_seed,
+            )
         self._error_model: EstimationErrorModel = error_model or ZeroError()
+        self.camera_server: CameraServer | None = None
+        if config.camera is not None and self.placement is not None:
+            self.camera_server = CameraServer(
+                config.camera,
+                self.placement,
+                lambda: (self.truth, self.now_s()),
+                config.limits.drag_per_s,
+            )
         self._channels: list[Channel] = []
         self._links = [
             Link(spec, self, config.system_id, config.component_id, config.faults.seed + i)
@@ -316,14 +358,20 @@ class MockVehicle:
                     tg.create_task(link.run(), name=f"link-{link.spec}") for link in self._links
                 ]
                 physics = tg.create_task(self._physics(truth_log), name="physics")
+                stop_camera = asyncio.get_running_loop().create_future()
+                if self.camera_server is not None:
+                    tg.create_task(self.camera_server.run(stop_camera), name="camera")
                 # A link that fails to bind fails its task, and the group cancels us here.
                 async with asyncio.timeout(10.0):
                     for link in self._links:
                         await link.bound.wait()
+                    if self.camera_server is not None:
+                        await self.camera_server.bound.wait()
                 self.ready.set()
                 try:
                     await shutdown
                 finally:
+                    stop_camera.set_result(None)
                     physics.cancel()
                     for task in link_tasks:
                         task.cancel()

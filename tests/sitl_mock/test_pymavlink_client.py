@@ -2,66 +2,19 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from sitl_mock import FaultPlan, Flavour, LinkSpec, VehicleConfig, VehicleThread
+from sitl_mock import FaultPlan
 from sitl_mock.estimation import read_truth_log
-from sitl_mock.modes import mode_by_name
-from tests.sitl_mock.pilot import Pilot, m
+from tests.sitl_mock.pilot import custom, flying_mock, m, take_off
 
 pytestmark = [pytest.mark.integration]
 
 NAN = math.nan
-
-
-@contextlib.contextmanager
-def flying_mock(flavour: str, **config: object) -> Iterator[tuple[VehicleThread, Pilot]]:
-    cfg = VehicleConfig(
-        flavour=Flavour(flavour), links=(LinkSpec("tcpin", "127.0.0.1", 0),), **config
-    )  # type: ignore[arg-type]
-    with VehicleThread(cfg) as thread:
-        pilot = Pilot(f"tcp:127.0.0.1:{thread.vehicle.bound_ports[0]}")
-        try:
-            yield thread, pilot
-        finally:
-            pilot.close()
-
-
-def when_ready(pilot: Pilot, command: int, *params: float, timeout_s: float = 10.0) -> None:
-    """Send ``command`` until accepted (refused while the estimate is not ready)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pilot.command(command, *params) == m.MAV_RESULT_ACCEPTED:
-            return
-        pilot.pump(0.3)
-    raise AssertionError(f"command {command} never accepted")
-
-
-def arm_when_ready(pilot: Pilot) -> None:
-    when_ready(pilot, m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-
-
-def custom(flavour: str, name: str) -> int:
-    return mode_by_name(Flavour(flavour), name).custom_mode
-
-
-def take_off(pilot: Pilot, flavour: str, altitude_m: float) -> None:
-    if flavour == "px4":
-        pilot.set_param("MIS_TAKEOFF_ALT", altitude_m)
-        arm_when_ready(pilot)
-        assert pilot.command(m.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == 0
-    else:
-        when_ready(pilot, m.MAV_CMD_DO_SET_MODE, 1, 4)
-        arm_when_ready(pilot)
-        assert pilot.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == 0
-    pilot.wait(lambda s: s.down_m < -(altitude_m - 0.2), 30.0, f"{altitude_m} m")
-    pilot.pump(1.0)
 
 
 @pytest.mark.slow

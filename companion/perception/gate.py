@@ -1,0 +1,210 @@
+"""The keyframe gate (Canh et al., section III-A) and the rule that labels its training data.
+
+The network is the paper's: the frame is cut into P x P patches, each patch is
+average-pooled (GAP) per colour channel, the pooled grid is flattened, and one
+fully connected layer with a sigmoid says whether to segment the frame.
+
+Its label must say what segmenting the frame would be worth to the planner,
+and that depends on what the cost map already holds. So the gate sees two
+pooled grids: the current frame's and its difference from the last keyframe's
+(the frame that was last segmented). Both go through the same patching and
+GAP; the FC layer is the only learned part. ``reference=False`` gives the
+paper's input alone, for comparison.
+
+Label rule (:func:`keyframe_label`): integrate the frame's true labels into the
+cost map built from the keyframes so far; the frame is a keyframe ("yes") when
+the mean cost of at least ``min_changed_share`` of the cells it covers moves by
+more than ``cost_delta``. Unseen cells move from the prior, so new ground counts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from companion.errors import ModelError
+from companion.perception.camera import CameraModel, Pose
+from companion.planning.costmap import CostMap, CostMapConfig, integrate, project_mask
+from companion.planning.costs import CostProfile
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """``grid_hw``: patch rows and columns (P = frame height / rows; 80 px at 640x480)."""
+
+    grid_hw: tuple[int, int] = (6, 8)
+    reference: bool = True
+
+    @property
+    def features(self) -> int:
+        return self.grid_hw[0] * self.grid_hw[1] * 3 * (2 if self.reference else 1)
+
+
+def pooled_patches(
+    frame_bgr: npt.NDArray[np.uint8], grid_hw: tuple[int, int]
+) -> npt.NDArray[np.float32]:
+    """GAP of every patch, flattened: (rows * cols * 3,) in [0, 1].
+
+    Area resampling to the patch grid is the per-patch average when the frame
+    divides evenly into patches, which is what makes the gate cost microseconds;
+    on uint8 frames OpenCV rounds each average to a whole grey level.
+    """
+    rows, cols = grid_hw
+    pooled = cv2.resize(frame_bgr, (cols, rows), interpolation=cv2.INTER_AREA)
+    return np.asarray(pooled, np.float32).reshape(-1) / 255.0
+
+
+def gate_features(
+    current: npt.NDArray[np.float32],
+    keyframe: npt.NDArray[np.float32] | None,
+    config: GateConfig,
+) -> npt.NDArray[np.float32]:
+    """The FC layer's input from pooled patches (:func:`pooled_patches`) of the frame and of
+    the last keyframe (None: no keyframe yet, counted as a black frame).
+
+    The difference enters as its magnitude: a linear layer cannot tell "changed"
+    from a signed difference whose sign depends on the scene.
+    """
+    if not config.reference:
+        return current
+    last = np.zeros_like(current) if keyframe is None else keyframe
+    return np.concatenate([current, np.abs(current - last)])
+
+
+class KeyframeGate(nn.Module):
+    """Torch form for training: (N, 3, H, W) frames in [0, 1] (BGR) -> probability (N,)."""
+
+    def __init__(self, config: GateConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or GateConfig()
+        self.fc = nn.Linear(self.config.features, 1)
+
+    def patches(self, frames: torch.Tensor) -> torch.Tensor:
+        rows, cols = self.config.grid_hw
+        h, w = frames.shape[-2:]
+        if h % rows or w % cols:
+            raise ValueError(f"frames {h}x{w} do not divide into a {rows}x{cols} patch grid")
+        pooled = F.avg_pool2d(frames, kernel_size=(h // rows, w // cols))
+        return pooled.permute(0, 2, 3, 1).reshape(frames.shape[0], -1)  # (row, col, channel) order
+
+    def forward(self, frames: torch.Tensor, keyframes: torch.Tensor | None = None) -> torch.Tensor:
+        x = self.patches(frames)
+        if self.config.reference:
+            last = torch.zeros_like(x) if keyframes is None else self.patches(keyframes)
+            x = torch.cat([x, (x - last).abs()], dim=1)
+        return torch.sigmoid(self.fc(x)).squeeze(1)
+
+    def forward_features(self, x: torch.Tensor) -> torch.Tensor:
+        """Probability from precomputed :func:`gate_features` rows (N, features)."""
+        return torch.sigmoid(self.fc(x)).squeeze(1)
+
+
+@dataclass(frozen=True)
+class GateWeights:
+    """The trained gate as plain arrays: what runs on the companion (no torch needed)."""
+
+    config: GateConfig
+    weight: npt.NDArray[np.float32]
+    bias: float
+    threshold: float = 0.5
+
+    def decide(
+        self, frame_bgr: npt.NDArray[np.uint8], keyframe_pooled: npt.NDArray[np.float32] | None
+    ) -> tuple[float, npt.NDArray[np.float32]]:
+        """Probability that ``frame_bgr`` is worth segmenting, and its pooled patches
+        (keep them as ``keyframe_pooled`` for the next calls when it becomes the keyframe)."""
+        pooled = pooled_patches(frame_bgr, self.config.grid_hw)
+        z = float(gate_features(pooled, keyframe_pooled, self.config) @ self.weight) + self.bias
+        return float(1.0 / (1.0 + np.exp(-z))), pooled
+
+    def save(self, path: Path, meta: dict[str, object] | None = None) -> None:
+        body = {
+            "config": asdict(self.config),
+            "weight": [round(float(v), 7) for v in self.weight],
+            "bias": self.bias,
+            "threshold": self.threshold,
+            "meta": meta or {},
+        }
+        path.write_text(json.dumps(body, indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path: Path) -> GateWeights:
+        try:
+            raw = json.loads(path.read_text())
+            config = GateConfig(
+                (int(raw["config"]["grid_hw"][0]), int(raw["config"]["grid_hw"][1])),
+                bool(raw["config"]["reference"]),
+            )
+            weight = np.asarray(raw["weight"], np.float32)
+        except FileNotFoundError:
+            raise ModelError(str(path), "no such file") from None
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ModelError(str(path), f"not a gate file: {exc}") from exc
+        if weight.shape != (config.features,):
+            raise ModelError(
+                str(path), f"{weight.shape[0]} weights, the config needs {config.features}"
+            )
+        return cls(config, weight, float(raw["bias"]), float(raw.get("threshold", 0.5)))
+
+
+@dataclass(frozen=True)
+class LabelRule:
+    """``cost_delta``: change of a cell's mean cost that matters; ``min_changed_share``:
+    share of the frame's cells that must change for it to be a keyframe."""
+
+    cost_delta: float = 0.1
+    min_changed_share: float = 0.25
+
+
+def mean_cost(cmap: CostMap, config: CostMapConfig) -> npt.NDArray[np.float32]:
+    """Per-cell mean cost with the prior blended in (unseen cells hold the prior)."""
+    w = config.prior_weight
+    return ((cmap.cost_sum + config.prior_cost * w) / (cmap.weight + w)).astype(np.float32)
+
+
+def changed_share(
+    cmap: CostMap,
+    labels: npt.NDArray[np.integer],
+    pose: Pose,
+    camera: CameraModel,
+    profile: CostProfile,
+    config: CostMapConfig,
+    time_s: float,
+    rule: LabelRule,
+) -> tuple[float, CostMap]:
+    """Share of the frame's cells whose mean cost moves by more than ``rule.cost_delta``,
+    and the map with the frame integrated."""
+    after = integrate(cmap, labels, pose, camera, profile, config, time_s)
+    i, j, _ = project_mask(labels, pose, camera, cmap.grid, config)
+    covered = np.zeros((cmap.grid.rows, cmap.grid.cols), bool)
+    covered[i, j] = True
+    if not covered.any():
+        return 0.0, after
+    moved = np.abs(mean_cost(after, config) - mean_cost(cmap, config)) > rule.cost_delta
+    return float(moved[covered].mean()), after
+
+
+def keyframe_label(
+    cmap: CostMap,
+    labels: npt.NDArray[np.integer],
+    pose: Pose,
+    camera: CameraModel,
+    profile: CostProfile,
+    config: CostMapConfig,
+    time_s: float,
+    rule: LabelRule,
+) -> tuple[bool, CostMap]:
+    """Whether the frame is worth segmenting, and the map to carry on with: the map with
+    the frame integrated when it is a keyframe, the map unchanged when not."""
+    share, after = changed_share(cmap, labels, pose, camera, profile, config, time_s, rule)
+    if share >= rule.min_changed_share:
+        return True, after
+    return False, cmap

@@ -1,0 +1,149 @@
+"""Frame -> class-index mask, with torch or ONNX Runtime.
+
+A weights file (``.pt``) holds ``arch``, ``num_classes``, ``input_hw`` and the
+state dict; ONNX models are exported from one (:func:`export_onnx`) at the model's
+input size (frames are resized to it anyway, and PSPNet's adaptive pooling does not
+export with dynamic sizes), with the same metadata in the ONNX file's metadata_props.
+Frames of any size are resized to the model's input size, segmented, and the
+mask is brought back to the frame's size (nearest).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from companion.errors import ModelError
+from companion.perception.data import normalise
+from companion.perception.models import build
+
+Backend = Literal["torch", "onnx"]
+
+ONNX_TOLERANCE = 1e-3
+"""Largest |logit| difference allowed between the torch and ONNX Runtime outputs."""
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    arch: str
+    num_classes: int
+    input_hw: tuple[int, int]
+
+
+def load_weights(path: Path) -> tuple[ModelInfo, torch.nn.Module]:
+    """The network in eval mode and its metadata; ModelError names what is wrong."""
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelError(str(path), "no such file") from None
+    except Exception as exc:  # torch raises many kinds for a corrupt file
+        raise ModelError(str(path), f"not a weights file ({exc.__class__.__name__})") from exc
+    try:
+        hw = saved["input_hw"]
+        info = ModelInfo(str(saved["arch"]), int(saved["num_classes"]), (int(hw[0]), int(hw[1])))
+        model = build(info.arch, info.num_classes)
+        model.load_state_dict(saved["state_dict"])
+    except (KeyError, RuntimeError, TypeError) as exc:
+        raise ModelError(str(path), f"does not match its architecture: {exc}") from exc
+    return info, model.eval()
+
+
+def export_onnx(weights: Path, out: Path, opset: int = 17) -> ModelInfo:
+    """Write an ONNX model at the weights' input size, with their metadata."""
+    import onnx
+
+    info, model = load_weights(weights)
+    example = torch.zeros(1, 3, *info.input_hw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
+        torch.onnx.export(
+            model,
+            (example,),
+            str(out),
+            input_names=["image"],
+            output_names=["logits"],
+            dynamic_axes={"image": {0: "n"}, "logits": {0: "n"}},
+            opset_version=opset,
+            dynamo=False,
+        )
+    proto = onnx.load(str(out))
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = "companion", json.dumps(info.__dict__)
+    onnx.save(proto, str(out))
+    return info
+
+
+class Segmenter:
+    """Segments BGR frames. ``threads``: intra-op threads of the back end.
+
+    ``model``: a ``.pt`` weights file (torch) or an ``.onnx`` file (onnx); with
+    backend "onnx" and a ``.pt`` file, the ``.onnx`` beside it is used.
+    """
+
+    def __init__(self, model: Path, backend: Backend = "torch", threads: int = 2) -> None:
+        if backend not in ("torch", "onnx"):
+            raise ModelError(str(model), f"unknown backend {backend!r}; use torch or onnx")
+        self.backend = backend
+        self.threads = threads
+        self._session: Any = None
+        self._model: torch.nn.Module | None = None
+        if backend == "torch":
+            torch.set_num_threads(threads)
+            self.info, self._model = load_weights(model)
+        else:
+            self._open_onnx(model.with_suffix(".onnx") if model.suffix == ".pt" else model)
+
+    def _open_onnx(self, path: Path) -> None:
+        import onnxruntime as ort
+
+        if not path.exists():
+            raise ModelError(str(path), "no such file (make it with `companion export onnx`)")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = self.threads
+        options.inter_op_num_threads = 1
+        try:
+            self._session = ort.InferenceSession(
+                str(path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:
+            raise ModelError(str(path), f"ONNX Runtime cannot load it: {exc}") from exc
+        meta = self._session.get_modelmeta().custom_metadata_map.get("companion")
+        if meta is None:
+            raise ModelError(
+                str(path), "no companion metadata (not exported by `companion export onnx`)"
+            )
+        raw = json.loads(meta)
+        hw = raw["input_hw"]
+        self.info = ModelInfo(str(raw["arch"]), int(raw["num_classes"]), (int(hw[0]), int(hw[1])))
+
+    def logits(self, x: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        """(N, 3, H, W) normalised RGB -> (N, C, H, W) logits."""
+        if self._session is not None:
+            return np.asarray(self._session.run(None, {"image": x})[0], np.float32)
+        assert self._model is not None
+        with torch.inference_mode():
+            out = self._model(torch.from_numpy(x))
+        return np.asarray(out.numpy(), np.float32)
+
+    def preprocess(self, frame_bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3:
+            raise ValueError(f"frame_bgr: expected (H, W, 3), got {frame_bgr.shape}")
+        h, w = self.info.input_hw
+        resized = cv2.resize(frame_bgr, (w, h), interpolation=cv2.INTER_AREA)
+        return normalise(np.ascontiguousarray(resized[None, ..., ::-1]))
+
+    def __call__(self, frame_bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """Class indices (H, W) uint8 for a BGR frame (H, W, 3) of any size."""
+        pred = self.logits(self.preprocess(frame_bgr))[0].argmax(0).astype(np.uint8)
+        height, width = frame_bgr.shape[:2]
+        if pred.shape != (height, width):
+            pred = cv2.resize(pred, (width, height), interpolation=cv2.INTER_NEAREST)
+        return np.asarray(pred, np.uint8)

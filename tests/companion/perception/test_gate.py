@@ -1,0 +1,80 @@
+"""The keyframe gate: the paper's structure, its numpy form, and the label rule."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from companion.perception.camera import CameraModel, Pose
+from companion.perception.gate import (
+    GateConfig,
+    GateWeights,
+    KeyframeGate,
+    LabelRule,
+    gate_features,
+    keyframe_label,
+    pooled_patches,
+)
+from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
+from companion.planning.costs import get_profile
+
+
+def test_torch_gate_is_patch_gap_then_fc_then_sigmoid() -> None:
+    torch.manual_seed(0)
+    gate = KeyframeGate(GateConfig((2, 3), reference=False))
+    frames = torch.rand(1, 3, 4, 6)
+    # Patches of 2x2: GAP each, flatten in (row, col, channel) order, FC, sigmoid.
+    pooled = frames.reshape(1, 3, 2, 2, 3, 2).mean(dim=(3, 5)).permute(0, 2, 3, 1).reshape(1, -1)
+    expected = torch.sigmoid(pooled @ gate.fc.weight.T + gate.fc.bias).squeeze(1)
+    assert torch.allclose(gate(frames), expected, atol=1e-6)
+
+
+def test_numpy_gate_matches_the_torch_gate() -> None:
+    torch.manual_seed(1)
+    config = GateConfig((6, 8), reference=True)
+    gate = KeyframeGate(config)
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    key = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    weights = GateWeights(config, gate.fc.weight.detach().numpy().reshape(-1), float(gate.fc.bias))
+    _, key_pooled = weights.decide(key, None)
+    p_numpy, _ = weights.decide(frame, key_pooled)
+    to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+    p_torch = float(gate(to_t(frame), to_t(key)))
+    # The numpy form pools with OpenCV's area resampling, which rounds each patch mean
+    # to a whole grey level: at most 0.5/255 per feature, weighted by the FC layer.
+    logit_bound = float(np.abs(weights.weight).sum()) * 0.5 / 255.0
+    assert abs(p_numpy - p_torch) <= 0.25 * logit_bound  # sigmoid slope is at most 1/4
+
+
+def test_gate_weights_round_trip(tmp_path: Path) -> None:
+    config = GateConfig()
+    weights = GateWeights(config, np.linspace(-1, 1, config.features, dtype=np.float32), 0.25, 0.4)
+    weights.save(tmp_path / "gate.json", {"note": "test"})
+    loaded = GateWeights.load(tmp_path / "gate.json")
+    assert loaded.threshold == 0.4 and loaded.bias == 0.25
+    assert np.allclose(loaded.weight, weights.weight, atol=1e-6)
+    features = gate_features(
+        pooled_patches(np.zeros((48, 64, 3), np.uint8), config.grid_hw), None, config
+    )
+    assert features.shape == (config.features,)
+
+
+def test_label_rule_new_ground_is_a_keyframe_the_same_view_again_is_not() -> None:
+    profile = get_profile("default")
+    config = CostMapConfig(half_life_s=None)
+    cmap = empty_costmap(GridSpec.covering(0.0, 0.0, 100.0, 100.0, 1.0))
+    camera = CameraModel(160, 120)
+    labels = np.full((120, 160), 1, np.uint8)  # paved area: far from the 0.5 prior
+    pose = Pose(50.0, 50.0, -20.0)
+    rule = LabelRule()
+    first, cmap = keyframe_label(cmap, labels, pose, camera, profile, config, 0.0, rule)
+    again, same = keyframe_label(cmap, labels, pose, camera, profile, config, 0.5, rule)
+    assert first and not again
+    assert same is cmap  # a frame that is not a keyframe leaves the map alone
+    moved, _ = keyframe_label(
+        cmap, labels, Pose(50.0, 80.0, -20.0), camera, profile, config, 1.0, rule
+    )
+    assert moved

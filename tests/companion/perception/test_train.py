@@ -1,0 +1,65 @@
+"""Training: a short run lowers the loss, resumes from its checkpoint, and is scored."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.perception.camera import CameraModel
+from companion.perception.train import TrainConfig, train
+from sitl_mock.dataset import DatasetConfig, write_dataset
+
+BAXALL = Path(__file__).resolve().parents[3] / "sitl_mock" / "worlds" / "baxall"
+
+
+@pytest.fixture(scope="module")
+def sim_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sim")
+    write_dataset(BAXALL, out, DatasetConfig(frames=20, seed=2, camera=CameraModel(96, 64)))
+    return out
+
+
+def config(sim: Path, out: Path, epochs: int) -> TrainConfig:
+    return TrainConfig(
+        arch="canh",
+        out=out,
+        sim=(sim,),
+        epochs=epochs,
+        batch_size=6,
+        lr=5e-3,
+        input_hw=(64, 96),
+        cache_hw=(64, 96),
+        val_every=1,
+        threads=1,
+        cache_dir=out / "cache",
+    )
+
+
+@pytest.mark.slow
+def test_short_run_lowers_the_loss_and_resumes(sim_data: Path, tmp_path: Path) -> None:
+    logs: list[str] = []
+    first = train(config(sim_data, tmp_path / "run", 2), logs.append)
+    assert first["epochs_done"] == 2
+    meta = train(config(sim_data, tmp_path / "run", 6), logs.append)
+    assert any(line.startswith("resuming canh at epoch 2") for line in logs)
+    losses = [h["loss"] for h in meta["history"]]
+    assert len(losses) == 6
+    assert losses[-1] < 0.8 * losses[0], losses
+    saved = json.loads((tmp_path / "run" / "model.json").read_text())
+    assert saved["best_epoch"] is not None and 0.0 < saved["val_miou_at_input_size"] <= 1.0
+    assert (tmp_path / "run" / "model.pt").exists()
+
+
+def test_config_errors_name_the_field(tmp_path: Path) -> None:
+    good = TrainConfig(arch="canh", out=tmp_path, sim=(tmp_path,))
+    with pytest.raises(ValueError, match="arch"):
+        dataclasses.replace(good, arch="resnet-1000")
+    with pytest.raises(ValueError, match="epochs"):
+        dataclasses.replace(good, epochs=0)
+    with pytest.raises(ValueError, match="data"):
+        TrainConfig(arch="canh", out=tmp_path)
+    assert np.isfinite(good.lr)
