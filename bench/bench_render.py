@@ -1,6 +1,7 @@
 """Renderer frames per second at 640x480 on the default worlds, one thread.
 
-Baseline in the same process: the same view computed by projecting every
+The camera server's path (effects, then one JPEG encode) is the one the
+>= 100 fps target is for. Baseline in the same process: the same view computed by projecting every
 output pixel's ray to the ground in NumPy and sampling the world (what the
 homography warp replaces). Prints fps for both and the ratio.
 
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 
 from companion.perception.camera import CameraModel, Pose, ground_intersections
-from sitl_mock.render import CameraEffects, render
+from sitl_mock.render import CameraEffects, render, render_jpeg
 from sitl_mock.world import load_world
 
 WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
@@ -37,8 +38,11 @@ def raycast(world, pose, camera):  # type: ignore[no-untyped-def]
 def main() -> None:
     cv2.setNumThreads(1)
     camera = CameraModel(640, 480, math.radians(70), math.radians(10))
-    print("| world | warp fps (clean) | warp fps (effects) | raycast fps | ratio |")
-    print("|---|---|---|---|---|")
+    print(
+        "| world | warp fps (clean) | warp fps (effects, JPEG round trip) "
+        "| camera server fps (effects, JPEG bytes) | raycast fps | ratio |"
+    )
+    print("|---|---|---|---|---|---|")
     for folder in sorted(WORLDS.iterdir()):
         world = load_world(folder)
         poses = [
@@ -65,8 +69,16 @@ def main() -> None:
         fx = fps(
             lambda p, k, world=world: render(world, p, camera, CameraEffects(), (3.0, 1.0), 0, k)
         )
+        served = fps(
+            lambda p, k, world=world: render_jpeg(
+                world, p, camera, CameraEffects(), (3.0, 1.0), 0, k
+            )
+        )
         base = fps(lambda p, k, world=world: raycast(world, p, camera))
-        print(f"| {world.name} | {clean:.0f} | {fx:.0f} | {base:.0f} | {clean / base:.1f}x |")
+        print(
+            f"| {world.name} | {clean:.0f} | {fx:.0f} | {served:.0f} | {base:.0f} "
+            f"| {clean / base:.1f}x |"
+        )
 
 
 if __name__ == "__main__":

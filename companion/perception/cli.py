@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -142,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
             val_every=args.val_every,
             max_minutes=args.max_minutes,
         )
-        meta = train(config)
+        command = "companion " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        meta = train(config, command=command)
         print(f"best val mIoU={meta['val_miou_at_input_size']:.4f} at epoch {meta['best_epoch']}")
         return 0
     raise ConfigError("command", f"unknown {args.command}")

@@ -24,9 +24,9 @@ import torch
 from companion.errors import ConfigError
 from companion.perception import data as pdata
 from companion.perception.losses import combined_loss, segmentation_loss
-from companion.perception.metrics import confusion, scores
+from companion.perception.metrics import confusion, confusion_png, scores
 from companion.perception.models import REGISTRY, build
-from companion.perception.taxonomy import NUM_CLASSES
+from companion.perception.taxonomy import NAMES, NUM_CLASSES
 from companion.planning.costs import get_profile
 
 
@@ -150,8 +150,13 @@ def _save_atomic(obj: Any, path: Path) -> None:
     tmp.replace(path)
 
 
-def train(config: TrainConfig, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Train (or resume) and return the metadata written to ``out/model.json``."""
+def train(
+    config: TrainConfig, log: Callable[[str], None] = print, command: str | None = None
+) -> dict[str, Any]:
+    """Train (or resume) and return the metadata written to ``out/model.json``.
+
+    ``command``: how this run was started, recorded in the metadata (None: not known).
+    """
     torch.set_num_threads(config.threads)
     config.out.mkdir(parents=True, exist_ok=True)
     train_split, val_split = load_data(config)
@@ -256,8 +261,33 @@ def train(config: TrainConfig, log: Callable[[str], None] = print) -> dict[str, 
             sys.stderr.write("\n")
         val_text = "" if val_miou is None else f" val_mIoU={val_miou:.4f}"
         log(f"epoch {epoch + 1}/{config.epochs} loss={result.loss:.4f} {seconds:.0f}s{val_text}")
+    best_path = config.out / "model.pt"
+    if best_path.exists():
+        best = torch.load(best_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(best["state_dict"])
+        best_scores = scores(evaluate_split(model, val_split), cost_groups())
+        confusion_png(evaluate_split(model, val_split), str(config.out / "confusion.png"))
+        per_class = {
+            NAMES[c]: round(float(v), 4) for c, v in enumerate(best_scores.iou) if np.isfinite(v)
+        }
+        group_iou = {k: round(v, 4) for k, v in best_scores.group_iou.items()}
+    else:
+        per_class, group_iou = {}, {}
+    data = ([f"SDD ({config.sdd.name})"] if config.sdd else []) + [
+        f"sim ({p.name})" for p in config.sim
+    ]
+    split = (
+        f"train {config.train_ids.name}, val {config.val_ids.name}"
+        if config.sdd and config.train_ids and config.val_ids
+        else "simulated: every tenth frame held out for validation"
+    )
     meta = {
         "arch": config.arch,
+        "data": data,
+        "split": split,
+        "command": command,
+        "val_per_class_iou": per_class,
+        "val_group_iou": group_iou,
         "description": REGISTRY[config.arch].description,
         "config": config.as_json(),
         "train_images": len(train_split.ids),

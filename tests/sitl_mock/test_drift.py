@@ -87,3 +87,40 @@ def test_placement_maps_home_into_the_world() -> None:
     lat, lon = placement.home_geodetic()
     assert math.isclose(lat * math.pi / 180 * 6_378_137.0, 10.0, rel_tol=1e-6)
     assert lon > 0
+
+
+def test_vehicle_over_a_world_reports_the_shadow_in_gps_raw_int() -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from sitl_mock import LinkSpec, VehicleConfig
+    from sitl_mock.telemetry import gps_raw_int
+    from sitl_mock.vehicle import MockVehicle
+    from sitl_mock.world import load_world
+
+    singapore = Path(__file__).resolve().parents[2] / "sitl_mock" / "worlds" / "singapore"
+    world = load_world(singapore)
+    rows, cols = np.nonzero(world.shadow_mask() & (world.heights_m == 0))
+    in_shadow = (
+        (world.labels.shape[0] - rows[0] - 0.5) * world.metres_per_pixel,
+        (cols[0] + 0.5) * world.metres_per_pixel,
+    )
+    rows, cols = np.nonzero(~world.shadow_mask())
+    clear = (
+        (world.labels.shape[0] - rows[len(rows) // 2] - 0.5) * world.metres_per_pixel,
+        (cols[len(cols) // 2] + 0.5) * world.metres_per_pixel,
+    )
+    mav = mavlink.MAVLink(None)
+    h_acc_mm = {}
+    for name, home in (("shadow", in_shadow), ("clear", clear)):
+        config = VehicleConfig(
+            links=(LinkSpec("tcpin", "127.0.0.1", 0),), world=singapore, world_home_ne_m=home
+        )
+        vehicle = MockVehicle(config)
+        assert vehicle.placement is not None
+        lat, _ = vehicle.placement.home_geodetic()
+        assert vehicle.config.home_lat_deg == lat  # GPS coordinates follow the world's origin
+        vehicle.truth = VehicleState(position_ned_m=(0.0, 0.0, -30.0), on_ground=False)
+        vehicle.error = vehicle._error_model.step(vehicle.truth, 0.01)
+        h_acc_mm[name] = gps_raw_int(mav, vehicle.snapshot()).h_acc
+    assert h_acc_mm["shadow"] == round(world.drift.gps_shadow_eph_m * 1000)
+    assert h_acc_mm["clear"] == round(world.drift.gps_eph_m * 1000)

@@ -52,6 +52,8 @@ def test_short_run_lowers_the_loss_and_resumes(sim_data: Path, tmp_path: Path) -
     saved = json.loads((tmp_path / "run" / "model.json").read_text())
     assert saved["best_epoch"] is not None and 0.0 < saved["val_miou_at_input_size"] <= 1.0
     assert (tmp_path / "run" / "model.pt").exists()
+    assert (tmp_path / "run" / "confusion.png").exists()
+    assert saved["split"].startswith("simulated") and saved["val_per_class_iou"]
 
 
 def test_config_errors_name_the_field(tmp_path: Path) -> None:
