@@ -299,7 +299,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError as exc:
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
-        asyncio.run(run_until_signalled(config))
+        try:
+            asyncio.run(run_until_signalled(config))
+        except ValueError as exc:  # a world that cannot be loaded or a home outside it
+            print(f"sitl-mock: {exc}", file=sys.stderr)
+            return 2
         return 0
     return 2
 

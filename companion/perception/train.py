@@ -265,8 +265,9 @@ def train(
     if best_path.exists():
         best = torch.load(best_path, map_location="cpu", weights_only=True)
         model.load_state_dict(best["state_dict"])
-        best_scores = scores(evaluate_split(model, val_split), cost_groups())
-        confusion_png(evaluate_split(model, val_split), str(config.out / "confusion.png"))
+        best_cm = evaluate_split(model, val_split)
+        best_scores = scores(best_cm, cost_groups())
+        confusion_png(best_cm, str(config.out / "confusion.png"))
         per_class = {
             NAMES[c]: round(float(v), 4) for c, v in enumerate(best_scores.iou) if np.isfinite(v)
         }

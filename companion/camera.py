@@ -1,0 +1,187 @@
+"""A network camera as an async resource: MJPEG over HTTP, newest frame wins.
+
+``MjpegCamera`` reads ``multipart/x-mixed-replace`` streams such as the mock's
+``/stream.mjpg`` or an IP camera's, decodes JPEG in a worker thread, and keeps
+only the newest frame: a slow consumer never works on stale images. Part
+headers ``X-Frame-Index``, ``X-Capture-Time-S`` and ``X-Pose-World`` (the mock
+sends them) are passed through; a real camera's frames carry None there.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass
+from types import TracebackType
+from urllib.parse import urlsplit
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import LinkError
+from companion.perception.camera import Pose
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded frame.
+
+    Attributes:
+        bgr: (H, W, 3) uint8.
+        received_s: ``time.monotonic()`` when it arrived.
+        index: the sender's frame counter; None if it sends none.
+        capture_time_s: the sender's capture time (the mock: vehicle seconds since boot).
+        pose_world: the true pose the mock rendered it from; None from a real camera.
+    """
+
+    bgr: npt.NDArray[np.uint8]
+    received_s: float
+    index: int | None = None
+    capture_time_s: float | None = None
+    pose_world: Pose | None = None
+
+
+def _pose(text: str | None) -> Pose | None:
+    if not text:
+        return None
+    try:
+        n, e, d, roll, pitch, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        return None
+    return Pose(n, e, d, math.radians(roll), math.radians(pitch), math.radians(yaw))
+
+
+class MjpegCamera:
+    """``async with MjpegCamera(url) as cam: frame = await cam.next_frame()``.
+
+    ``connect_timeout_s`` bounds the connection and the first headers;
+    ``frame_timeout_s`` bounds the wait for each later frame (LinkError then).
+    """
+
+    def __init__(
+        self, url: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
+    ) -> None:
+        parts = urlsplit(url)
+        if parts.scheme != "http" or not parts.hostname:
+            raise LinkError(url, "expected http://HOST:PORT/PATH")
+        self.url = url
+        self._host = parts.hostname
+        self._port = parts.port or 80
+        self._path = parts.path or "/"
+        self.connect_timeout_s = connect_timeout_s
+        self.frame_timeout_s = frame_timeout_s
+        self._latest: Frame | None = None
+        self._fresh = asyncio.Event()
+        self._reader_task: asyncio.Task[None] | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._failure: BaseException | None = None
+        self.frames_received = 0
+        self.frames_dropped = 0
+
+    async def __aenter__(self) -> MjpegCamera:
+        try:
+            async with asyncio.timeout(self.connect_timeout_s):
+                reader, writer = await asyncio.open_connection(self._host, self._port)
+                writer.write(f"GET {self._path} HTTP/1.0\r\nHost: {self._host}\r\n\r\n".encode())
+                await writer.drain()
+                head = await reader.readuntil(b"\r\n\r\n")
+        except (OSError, TimeoutError, asyncio.IncompleteReadError) as exc:
+            raise LinkError(self.url, f"cannot open the stream: {exc!r}") from exc
+        status = head.split(b"\r\n", 1)[0].decode("latin-1")
+        boundary = _boundary(head)
+        if " 200 " not in f"{status} " or boundary is None:
+            writer.close()
+            raise LinkError(self.url, f"not an MJPEG stream ({status})")
+        self._writer = writer
+        self._reader_task = asyncio.create_task(
+            self._read(reader, boundary), name=f"camera {self.url}"
+        )
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._reader_task is not None:
+            self._reader_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reader_task
+        if self._writer is not None:
+            self._writer.close()
+            with contextlib.suppress(OSError):
+                await self._writer.wait_closed()
+
+    async def next_frame(self) -> Frame:
+        """The newest frame not returned before; LinkError if none comes in time."""
+        try:
+            async with asyncio.timeout(self.frame_timeout_s):
+                await self._fresh.wait()
+        except TimeoutError:
+            reason = f"stream ended: {self._failure!r}" if self._failure else "no frame in time"
+            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
+        self._fresh.clear()
+        assert self._latest is not None
+        return self._latest
+
+    async def _read(self, reader: asyncio.StreamReader, boundary: bytes) -> None:
+        try:
+            while True:
+                await reader.readuntil(b"--" + boundary)
+                headers = _headers(await reader.readuntil(b"\r\n\r\n"))
+                length = int(headers.get("content-length", "0"))
+                if length <= 0:
+                    continue
+                jpeg = await reader.readexactly(length)
+                bgr = await asyncio.to_thread(_decode, jpeg)
+                if bgr is None:
+                    log.warning("%s: undecodable JPEG part dropped", self.url)
+                    continue
+                if self._fresh.is_set():
+                    self.frames_dropped += 1  # the consumer had not taken the previous one
+                index = headers.get("x-frame-index")
+                capture = headers.get("x-capture-time-s")
+                self._latest = Frame(
+                    bgr,
+                    time.monotonic(),
+                    int(index) if index else None,
+                    float(capture) if capture else None,
+                    _pose(headers.get("x-pose-world")),
+                )
+                self.frames_received += 1
+                self._fresh.set()
+        except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError) as exc:
+            self._failure = exc
+            log.warning("%s: stream ended: %r", self.url, exc)
+
+
+def _decode(jpeg: bytes) -> npt.NDArray[np.uint8] | None:
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    return None if image is None else np.asarray(image, np.uint8)
+
+
+def _headers(block: bytes) -> dict[str, str]:
+    out = {}
+    for line in block.decode("latin-1").split("\r\n"):
+        name, sep, value = line.partition(":")
+        if sep:
+            out[name.strip().lower()] = value.strip()
+    return out
+
+
+def _boundary(head: bytes) -> bytes | None:
+    content_type = _headers(head.split(b"\r\n", 1)[1]).get("content-type", "")
+    if "multipart/x-mixed-replace" not in content_type:
+        return None
+    for part in content_type.split(";"):
+        key, _, value = part.strip().partition("=")
+        if key == "boundary" and value:
+            return value.strip('"').removeprefix("--").encode()
+    return None

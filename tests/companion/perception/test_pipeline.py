@@ -1,0 +1,76 @@
+"""One perception step: gate, segment, fuse, and leave the inputs alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.perception.camera import CameraModel, Pose
+from companion.perception.gate import GateConfig, GateWeights
+from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.perception.segmenter import Segmenter
+from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
+from companion.planning.costs import get_profile
+from sitl_mock.render import render
+from sitl_mock.world import load_world
+
+ROOT = Path(__file__).resolve().parents[3]
+CAMERA = CameraModel(384, 256, math.radians(70.0))
+CONFIG = PerceptionConfig(CAMERA, get_profile("baxall"), CostMapConfig(half_life_s=None))
+
+
+def start_state() -> PerceptionState:
+    return PerceptionState(empty_costmap(GridSpec.covering(0.0, 0.0, 160.0, 160.0, 1.0)))
+
+
+def test_a_skipped_frame_leaves_the_map_and_a_keyframe_fills_it() -> None:
+    world = load_world(ROOT / "sitl_mock" / "worlds" / "baxall")
+    pose = Pose(80.0, 80.0, -30.0)
+    frame = render(world, pose, CAMERA)
+    bgr = np.ascontiguousarray(frame.rgb[..., ::-1])
+    config = GateConfig()
+    never = GateWeights(config, np.zeros(config.features, np.float32), -10.0)
+    always = GateWeights(config, np.zeros(config.features, np.float32), 10.0)
+    state = start_state()
+
+    skipped, result = perceive(state, bgr, pose, 0.0, never, lambda b: frame.labels, CONFIG)
+    assert not result.keyframe and result.mask is None
+    assert skipped.cmap is state.cmap and skipped.frames == 1 and skipped.keyframes == 0
+
+    before = bgr.copy()
+    taken, result = perceive(skipped, bgr, pose, 0.5, always, lambda b: frame.labels, CONFIG)
+    assert result.keyframe and result.mask is not None and taken.keyframes == 1
+    assert taken.keyframe_pooled is not None
+    assert np.array_equal(bgr, before) and float(state.cmap.weight.sum()) == 0.0
+    seen = taken.cmap.weight > 0
+    assert 500 < int(seen.sum()) < 3000  # a 42 m x 28 m footprint at 1 m cells
+
+
+@pytest.mark.slow
+def test_sim_weights_in_the_loop_map_unreliable_ground_where_the_world_has_it() -> None:
+    world = load_world(ROOT / "sitl_mock" / "worlds" / "baxall")
+    segmenter = Segmenter(ROOT / "companion" / "data" / "weights" / "canh-sim.pt", threads=1)
+    gate = GateWeights.load(ROOT / "companion" / "data" / "weights" / "gate.json")
+    state = start_state()
+    for k in range(12):
+        pose = Pose(30.0 + 9.0 * k, 80.0, -30.0, 0.0, 0.0, 0.0)
+        frame = render(world, pose, CAMERA)
+        state, _ = perceive(
+            state,
+            np.ascontiguousarray(frame.rgb[..., ::-1]),
+            pose,
+            0.5 * k,
+            gate,
+            segmenter,
+            CONFIG,
+        )
+    assert 1 <= state.keyframes <= 12
+    seen = state.cmap.weight > 0
+    mapped_cost = state.cmap.cost_sum[seen] / state.cmap.weight[seen]
+    truth = world.labels_grid()[::4, ::4][: state.cmap.grid.rows, : state.cmap.grid.cols]
+    true_cost = CONFIG.profile.cost_of(truth)[seen]
+    # The map made from the network's masks follows the world's true costs.
+    assert float(np.corrcoef(mapped_cost, true_cost)[0, 1]) > 0.6
