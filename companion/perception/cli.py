@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
@@ -70,6 +71,10 @@ def add_parsers(sub: Any) -> None:
     eseg.add_argument("--threads", type=int, default=2)
     eseg.add_argument("--confusion", type=Path, default=None, help="write the confusion matrix PNG")
 
+    egate = esub.add_parser("gate", help="accuracy and TPR of the gate on held-out flights")
+    egate.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "gate.json")
+    egate.add_argument("--world", type=Path, action="append", default=None)
+
     export = sub.add_parser("export", help="export a model")
     xsub = export.add_subparsers(dest="what", required=True)
     onnx = xsub.add_parser("onnx", help="ONNX at the model's input size")
@@ -108,6 +113,25 @@ def _eval_segmentation(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.command == "eval" and args.what == "segmentation":
         return _eval_segmentation(args)
+    if args.command == "eval" and args.what == "gate":
+        from companion.perception.gate import GateWeights
+        from companion.perception.gate_train import GateDataConfig, evaluate, gate_latency_ms
+
+        weights = GateWeights.load(args.weights)
+        worlds = args.world or [WORLDS_DIR / "baxall", WORLDS_DIR / "singapore"]
+        raw = json.loads(args.weights.read_text()).get("meta", {}).get("data_config", {})
+        data = GateDataConfig(
+            flights_per_world=int(raw.get("flights_per_world", 48)),
+            frames_per_flight=int(raw.get("frames_per_flight", 40)),
+            seed=int(raw.get("seed", 0)),
+        )
+        result = evaluate(weights, worlds, data)
+        print(
+            f"{result.frames} held-out frames (yes share {result.yes_share:.2f}): "
+            f"TNR={result.true_negative_rate:.3f} latency_ms={gate_latency_ms(weights):.4f}"
+        )
+        print(f"accuracy={result.accuracy:.3f} TPR={result.true_positive_rate:.3f}")
+        return 0
     if args.command == "export" and args.what == "onnx":
         from companion.perception.segmenter import export_onnx
 

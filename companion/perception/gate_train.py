@@ -61,8 +61,10 @@ def fly_world(
     config: GateDataConfig,
     flight_offset: int = 0,
     grid_hw: tuple[int, int] = (6, 8),
+    only_held_out: bool = False,
 ) -> list[GateSample]:
-    """Labelled frames from ``config.flights_per_world`` flights over one world."""
+    """Labelled frames from ``config.flights_per_world`` flights over one world
+    (``only_held_out``: just the flights that training leaves out)."""
     from sitl_mock.render import CameraEffects, render
     from sitl_mock.world import load_world
 
@@ -73,6 +75,8 @@ def fly_world(
     grid = GridSpec.covering(0.0, 0.0, world.size_north_m, world.size_east_m, 1.0)
     samples: list[GateSample] = []
     for f in range(config.flights_per_world):
+        if only_held_out and not is_held_out(flight_offset + f):
+            continue
         rng = np.random.default_rng([config.seed, flight_offset + f])
         alt = float(rng.uniform(*config.altitude_m))
         margin = 10.0
@@ -233,3 +237,13 @@ def run(worlds: list[Path], out: Path, data: GateDataConfig, log: Any = print) -
     best[1].save(out, meta)
     log(f"gate latency {latency:.4f} ms a frame at 640x480; wrote {out}")
     return meta
+
+
+def evaluate(weights: GateWeights, worlds: list[Path], data: GateDataConfig) -> GateScores:
+    """Scores of ``weights`` on the held-out flights over ``worlds`` (made afresh)."""
+    samples: list[GateSample] = []
+    for w, world in enumerate(worlds):
+        samples += fly_world(world, data, w * 1000, weights.config.grid_hw, only_held_out=True)
+    x = np.stack([gate_features(s.pooled, s.keyframe_pooled, weights.config) for s in samples])
+    probability = 1.0 / (1.0 + np.exp(-(x @ weights.weight + weights.bias)))
+    return score(probability >= weights.threshold, np.array([s.label for s in samples]))
