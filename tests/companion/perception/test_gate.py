@@ -38,7 +38,9 @@ def test_numpy_gate_matches_the_torch_gate() -> None:
     rng = np.random.default_rng(0)
     frame = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
     key = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    weights = GateWeights(config, gate.fc.weight.detach().numpy().reshape(-1), float(gate.fc.bias))
+    weights = GateWeights(
+        config, gate.fc.weight.detach().numpy().reshape(-1), float(gate.fc.bias.detach()[0])
+    )
     _, key_pooled = weights.decide(key, None)
     p_numpy, _ = weights.decide(frame, key_pooled)
     to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
