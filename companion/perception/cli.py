@@ -145,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
 
         worlds = args.world or [WORLDS_DIR / "baxall", WORLDS_DIR / "singapore"]
         data = GateDataConfig(args.flights_per_world, args.frames_per_flight, seed=args.seed)
-        train_gate(worlds, args.out, data)
+        command = "companion " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        train_gate(worlds, args.out, data, command=command)
         return 0
     if args.command == "train" and args.what == "segmentation":
         from companion.perception.train import TrainConfig, train

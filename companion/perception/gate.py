@@ -51,15 +51,24 @@ class GateConfig:
 def pooled_patches(
     frame_bgr: npt.NDArray[np.uint8], grid_hw: tuple[int, int]
 ) -> npt.NDArray[np.float32]:
-    """GAP of every patch, flattened: (rows * cols * 3,) in [0, 1].
+    """GAP of every P x P patch, flattened (row, col, channel): (rows * cols * 3,) in [0, 1].
 
-    Area resampling to the patch grid is the per-patch average when the frame
-    divides evenly into patches, which is what makes the gate cost microseconds;
-    on uint8 frames OpenCV rounds each average to a whole grey level.
+    When the frame divides evenly into patches (640x480 into 6x8: P = 80) the
+    sums are exact block sums in integers, which is what makes the gate cost a
+    tenth of a millisecond; other sizes fall back to OpenCV's area resampling
+    (the same averages, rounded to whole grey levels).
     """
     rows, cols = grid_hw
-    pooled = cv2.resize(frame_bgr, (cols, rows), interpolation=cv2.INTER_AREA)
-    return np.asarray(pooled, np.float32).reshape(-1) / 255.0
+    h, w = frame_bgr.shape[:2]
+    if h % rows or w % cols:
+        pooled = cv2.resize(frame_bgr, (cols, rows), interpolation=cv2.INTER_AREA)
+        return np.asarray(pooled, np.float32).reshape(-1) / 255.0
+    ph, pw = h // rows, w // cols
+    # uint16 holds a column of ph pixel values while ph * 255 < 2**16.
+    acc = np.uint16 if ph <= 257 else np.uint32
+    row_sums = frame_bgr.reshape(rows, ph, w * 3).sum(axis=1, dtype=acc)
+    sums = row_sums.reshape(rows, cols, pw, 3).sum(axis=2, dtype=np.uint32)
+    return np.asarray(sums.reshape(-1), np.float32) / np.float32(ph * pw * 255.0)
 
 
 def gate_features(

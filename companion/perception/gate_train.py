@@ -198,7 +198,14 @@ def gate_latency_ms(weights: GateWeights, runs: int = 2000) -> float:
     return statistics.median(times[100:]) * 1000.0
 
 
-def run(worlds: list[Path], out: Path, data: GateDataConfig, log: Any = print) -> dict[str, Any]:
+def run(
+    worlds: list[Path],
+    out: Path,
+    data: GateDataConfig,
+    log: Any = print,
+    command: str | None = None,
+    steps: int = 1500,
+) -> dict[str, Any]:
     """Make the data, train the gate with and without the reference input, save the better."""
     t0 = time.monotonic()
     samples: list[GateSample] = []
@@ -212,7 +219,7 @@ def run(worlds: list[Path], out: Path, data: GateDataConfig, log: Any = print) -
     best: tuple[float, GateWeights] | None = None
     for reference in (False, True):
         config = GateConfig(reference=reference)
-        weights, train_scores, held_scores = train_gate(samples, config, seed=data.seed)
+        weights, train_scores, held_scores = train_gate(samples, config, steps, data.seed)
         name = "with-reference" if reference else "paper-input"
         results[name] = {"train": asdict(train_scores), "held_out": asdict(held_scores)}
         log(
@@ -224,10 +231,12 @@ def run(worlds: list[Path], out: Path, data: GateDataConfig, log: Any = print) -
             best = (held_scores.accuracy, weights)
     assert best is not None
     latency = gate_latency_ms(best[1])
-    meta = {
+    meta: dict[str, object] = {
         "data": [str(w.name) for w in worlds],
         "data_config": asdict(data),
         "split": "flights with index % 4 == 3 held out",
+        "training": f"logistic regression of the FC layer, {steps} full-batch AdamW steps",
+        "command": command,
         "results": results,
         "chosen": "with-reference" if best[1].config.reference else "paper-input",
         "latency_ms_640x480": round(latency, 4),

@@ -45,10 +45,17 @@ def test_numpy_gate_matches_the_torch_gate() -> None:
     p_numpy, _ = weights.decide(frame, key_pooled)
     to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
     p_torch = float(gate(to_t(frame), to_t(key)))
-    # The numpy form pools with OpenCV's area resampling, which rounds each patch mean
-    # to a whole grey level: at most 0.5/255 per feature, weighted by the FC layer.
-    logit_bound = float(np.abs(weights.weight).sum()) * 0.5 / 255.0
-    assert abs(p_numpy - p_torch) <= 0.25 * logit_bound  # sigmoid slope is at most 1/4
+    assert abs(p_numpy - p_torch) < 1e-5  # exact block sums when the frame divides evenly
+
+
+def test_uneven_frames_pool_by_area_resampling() -> None:
+    # 101x131 does not divide into 6x8 patches: OpenCV's area averages, rounded to grey levels.
+    frame = np.random.default_rng(2).integers(0, 256, (101, 131, 3), dtype=np.uint8)
+    pooled = pooled_patches(frame, (6, 8))
+    assert pooled.shape == (6 * 8 * 3,)
+    even = np.random.default_rng(3).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    exact = even.reshape(6, 16, 8, 16, 3).mean(axis=(1, 3)).reshape(-1) / 255.0
+    assert np.allclose(pooled_patches(even, (6, 8)), exact, atol=1e-6)
 
 
 def test_gate_weights_round_trip(tmp_path: Path) -> None:
