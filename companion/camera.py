@@ -112,8 +112,9 @@ class MjpegCamera:
     ) -> None:
         if self._reader_task is not None:
             self._reader_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._reader_task
+            # wait() does not raise the reader's cancellation, so a cancellation of
+            # whoever is leaving this block still propagates.
+            await asyncio.wait([self._reader_task])
         if self._writer is not None:
             self._writer.close()
             with contextlib.suppress(OSError):
