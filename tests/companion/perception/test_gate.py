@@ -44,7 +44,8 @@ def test_numpy_gate_matches_the_torch_gate() -> None:
     _, key_pooled = weights.decide(key, None)
     p_numpy, _ = weights.decide(frame, key_pooled)
     to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
-    p_torch = float(gate(to_t(frame), to_t(key)))
+    with torch.no_grad():
+        p_torch = float(gate(to_t(frame), to_t(key)))
     assert abs(p_numpy - p_torch) < 1e-5  # exact block sums when the frame divides evenly
 
 
