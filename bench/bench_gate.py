@@ -42,7 +42,7 @@ def main() -> None:
     def baseline() -> float:
         pooled = frame.reshape(rows, 480 // rows, cols, 640 // cols, 3).mean(axis=(1, 3))
         x = gate_features(pooled.reshape(-1).astype(np.float32) / 255.0, key, weights.config)
-        return float(1.0 / (1.0 + np.exp(-(float(x @ weights.weight) + weights.bias))))
+        return float(weights.probability(x))
 
     gate_ms = median_ms(lambda: weights.decide(frame, key))
     base_ms = median_ms(baseline, 500)

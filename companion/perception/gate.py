@@ -131,8 +131,12 @@ class GateWeights:
         """Probability that ``frame_bgr`` is worth segmenting, and its pooled patches
         (keep them as ``keyframe_pooled`` for the next calls when it becomes the keyframe)."""
         pooled = pooled_patches(frame_bgr, self.config.grid_hw)
-        z = float(gate_features(pooled, keyframe_pooled, self.config) @ self.weight) + self.bias
-        return float(1.0 / (1.0 + np.exp(-z))), pooled
+        return float(self.probability(gate_features(pooled, keyframe_pooled, self.config))), pooled
+
+    def probability(self, features: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+        """The FC layer and sigmoid on :func:`gate_features` rows, (features,) or (N, features)."""
+        z = features @ self.weight + self.bias
+        return np.asarray(1.0 / (1.0 + np.exp(-z)), np.float64)
 
     def save(self, path: Path, meta: dict[str, object] | None = None) -> None:
         body = {

@@ -254,5 +254,4 @@ def evaluate(weights: GateWeights, worlds: list[Path], data: GateDataConfig) -> 
     for w, world in enumerate(worlds):
         samples += fly_world(world, data, w * 1000, weights.config.grid_hw, only_held_out=True)
     x = np.stack([gate_features(s.pooled, s.keyframe_pooled, weights.config) for s in samples])
-    probability = 1.0 / (1.0 + np.exp(-(x @ weights.weight + weights.bias)))
-    return score(probability >= weights.threshold, np.array([s.label for s in samples]))
+    return score(weights.probability(x) >= weights.threshold, np.array([s.label for s in samples]))
