@@ -1,8 +1,8 @@
 """Keyframe-gate decision time on a 640x480 frame, one thread, against a NumPy baseline.
 
-The gate pools patches with OpenCV's area resampling; the baseline pools the
-same patches with a NumPy reshape-and-mean (what the paper's equation reads
-as). Also prints the shipped gate's held-out scores from its metadata.
+The gate pools patches with one OpenCV column sum per patch row and a 0/1
+matrix (exact block sums); the baseline pools the same patches with a NumPy
+reshape-and-mean (what the paper's equation reads as). Also prints the shipped gate's held-out scores from its metadata.
 
     .venv/bin/python bench/bench_gate.py
 """

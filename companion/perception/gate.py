@@ -19,6 +19,7 @@ more than ``cost_delta``. Unseen cells move from the prior, so new ground counts
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -54,21 +55,37 @@ def pooled_patches(
     """GAP of every P x P patch, flattened (row, col, channel): (rows * cols * 3,) in [0, 1].
 
     When the frame divides evenly into patches (640x480 into 6x8: P = 80) the
-    sums are exact block sums in integers, which is what makes the gate cost a
-    tenth of a millisecond; other sizes fall back to OpenCV's area resampling
-    (the same averages, rounded to whole grey levels).
+    sums are exact integer block sums; other sizes fall back to OpenCV's area
+    resampling (the same averages, rounded to whole grey levels).
     """
     rows, cols = grid_hw
     h, w = frame_bgr.shape[:2]
+    channels = 1 if frame_bgr.ndim == 2 else frame_bgr.shape[2]
     if h % rows or w % cols:
         pooled = cv2.resize(frame_bgr, (cols, rows), interpolation=cv2.INTER_AREA)
         return np.asarray(pooled, np.float32).reshape(-1) / 255.0
     ph, pw = h // rows, w // cols
-    # uint16 holds a column of ph pixel values while ph * 255 < 2**16.
-    acc = np.uint16 if ph <= 257 else np.uint32
-    row_sums = frame_bgr.reshape(rows, ph, w * 3).sum(axis=1, dtype=acc)
-    sums = row_sums.reshape(rows, cols, pw, 3).sum(axis=2, dtype=np.uint32)
-    return np.asarray(sums.reshape(-1), np.float32) / np.float32(ph * pw * 255.0)
+    flat = np.ascontiguousarray(frame_bgr).reshape(h, w * channels)
+    # One vectorised column sum per patch row (cv2.reduce reads the frame once,
+    # which is what keeps the gate near a tenth of a millisecond), then the
+    # columns of each patch are added by a 0/1 matrix in float32, which holds
+    # these integer sums exactly while P * P * 255 < 2**24 (P <= 256).
+    row_sums = np.empty((rows, w * channels), np.int32)
+    for r in range(rows):
+        cv2.reduce(flat[r * ph : (r + 1) * ph], 0, cv2.REDUCE_SUM, dst=row_sums[r : r + 1],
+                   dtype=cv2.CV_32S)  # fmt: skip
+    dtype = np.float32 if ph * pw * 255 < 2**24 else np.float64
+    sums = row_sums.astype(dtype) @ _column_blocks(cols, pw, channels).astype(dtype, copy=False)
+    return np.asarray(sums.reshape(-1) / (ph * pw * 255.0), np.float32)
+
+
+@functools.cache
+def _column_blocks(cols: int, pw: int, channels: int) -> npt.NDArray[np.float32]:
+    """(cols * pw * channels, cols * channels) 0/1 matrix: pixel column sums -> patch sums."""
+    eye = np.eye(cols * channels, dtype=np.float32).reshape(cols, 1, channels, cols * channels)
+    return np.ascontiguousarray(
+        np.broadcast_to(eye, (cols, pw, channels, cols * channels))
+    ).reshape(cols * pw * channels, cols * channels)
 
 
 def gate_features(

@@ -157,7 +157,9 @@ def test_faults_refuse_and_ignore_commands() -> None:
         assert pilot.command(m.MAV_CMD_NAV_TAKEOFF) == m.MAV_RESULT_DENIED
         with pytest.raises(AssertionError, match="no COMMAND_ACK"):
             pilot.command(m.MAV_CMD_NAV_LAND, timeout_s=1.0)
-        thread.vehicle.cut_links(1.0)
+        thread.vehicle.cut_links(1.5)
+        # What was already sent before the cut may still sit in the socket buffer.
+        pilot.pump(0.2)
         assert not pilot.pump(0.6), "nothing should pass during a link cut"
         pilot.pump(1.0)
         assert pilot.pump(0.5), "traffic resumes after the cut"

@@ -59,6 +59,16 @@ def test_uneven_frames_pool_by_area_resampling() -> None:
     assert np.allclose(pooled_patches(even, (6, 8)), exact, atol=1e-6)
 
 
+def test_even_frames_pool_to_exact_patch_means_also_from_views() -> None:
+    rng = np.random.default_rng(4)
+    big = rng.integers(0, 256, (500, 700, 3), dtype=np.uint8)
+    frame = big[10:490, 30:670]  # a 480x640 view that is not contiguous
+    exact = frame.astype(np.float64).reshape(6, 80, 8, 80, 3).mean(axis=(1, 3)).reshape(-1)
+    assert np.abs(pooled_patches(frame, (6, 8)) - exact / 255.0).max() < 1e-6
+    white = np.full((480, 640, 3), 255, np.uint8)
+    assert np.array_equal(pooled_patches(white, (6, 8)), np.ones(144, np.float32))
+
+
 def test_gate_weights_round_trip(tmp_path: Path) -> None:
     config = GateConfig()
     weights = GateWeights(config, np.linspace(-1, 1, config.features, dtype=np.float32), 0.25, 0.4)
