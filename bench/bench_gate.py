@@ -2,7 +2,8 @@
 
 The gate pools patches with one OpenCV column sum per patch row and a 0/1
 matrix (exact block sums); the baseline pools the same patches with a NumPy
-reshape-and-mean (what the paper's equation reads as). Also prints the shipped gate's held-out scores from its metadata.
+reshape-and-mean (what the paper's equation reads as).
+Also prints the shipped gate's held-out scores from its metadata.
 
     .venv/bin/python bench/bench_gate.py
 """

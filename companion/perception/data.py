@@ -73,19 +73,17 @@ def list_ids(root: Path) -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in folder.glob("*.jpg")))
 
 
+def pair_paths(root: Path, image_id: str) -> tuple[Path, Path]:
+    """The image and label files of one ID in either layout."""
+    if layout_of(root) == "sdd":
+        return root / SDD_IMAGES / f"{image_id}.jpg", root / SDD_LABELS / f"{image_id}.png"
+    return root / "images" / f"{image_id}.jpg", root / "labels" / f"{image_id}.png"
+
+
 def read_pair(root: Path, image_id: str) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
     """One image (H, W, 3 RGB) and its class-index mask (H, W) at full size."""
     layout = layout_of(root)
-    if layout == "sdd":
-        image_path, label_path = (
-            root / SDD_IMAGES / f"{image_id}.jpg",
-            root / SDD_LABELS / f"{image_id}.png",
-        )
-    else:
-        image_path, label_path = (
-            root / "images" / f"{image_id}.jpg",
-            root / "labels" / f"{image_id}.png",
-        )
+    image_path, label_path = pair_paths(root, image_id)
     bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ConfigError("data", f"{image_path}: missing or unreadable")
@@ -112,11 +110,22 @@ def default_cache_dir() -> Path:
 def load_split(
     root: Path, ids: Sequence[str], size_hw: tuple[int, int], cache_dir: Path | None = None
 ) -> Split:
-    """Decode and resize (area for images, nearest for labels) every ID; cached by content key."""
+    """Decode and resize (area for images, nearest for labels) every ID.
+
+    The result is cached under ``cache_dir`` (None: :func:`default_cache_dir`),
+    keyed by the folder, the IDs, the size, and each file's size and
+    modification time, so that replacing an image or a label re-decodes the split.
+    """
     height, width = size_hw
-    key = hashlib.sha1(
-        f"{root.resolve()}|{','.join(ids)}|{height}x{width}|v1".encode()
-    ).hexdigest()[:16]
+    digest = hashlib.sha1(f"{root.resolve()}|{','.join(ids)}|{height}x{width}|v2".encode())
+    for image_id in ids:
+        for path in pair_paths(root, image_id):
+            try:
+                st = path.stat()
+            except OSError:
+                continue  # read_pair names the missing file below
+            digest.update(f"|{st.st_size}:{st.st_mtime_ns}".encode())
+    key = digest.hexdigest()[:16]
     cache = (cache_dir or default_cache_dir()) / f"split-{key}.npz"
     if cache.exists():
         with np.load(cache) as data:
