@@ -33,6 +33,7 @@ PAPER = {  # Canh et al. Table 1 (mIoU / ms), via shared/notes/anchors.md
     "pspnet-r18": "0.53 / 189 (PSPNet)",
     "fpn-r18": "0.46 / 221 (FPN)",
     "segformer-b0h": "0.71 / 126 (Segformer)",
+    "fan-h": "0.50 / 101 (FAN)",
 }
 
 
@@ -71,11 +72,14 @@ def onnx_session(
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=30)
+    parser.add_argument(
+        "--arch", action="append", choices=sorted(REGISTRY), help="only these (repeat; default all)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(2)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name in REGISTRY:
+        for name in args.arch or REGISTRY:
             model = build(name).eval()
             params = sum(p.numel() for p in model.parameters())
             cells = []
@@ -107,7 +111,9 @@ def main() -> None:
             f"| {name} | {params / 1e6:.2f} M | {miou:.3f} | {c[0]:.1f} | {c[1]:.1f} | {c[2]:.1f} "
             f"| {c[3]:.1f} | {PAPER[name]} |"
         )
-    ours = next(r for r in rows if r[0] == "canh")
+    ours = next((r for r in rows if r[0] == "canh"), None)
+    if ours is None:
+        return
     for name, _, miou, c in rows:
         if name != "canh":
             print(

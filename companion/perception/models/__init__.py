@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from torch import nn
 
 from companion.perception.models.canh import CanhConfig, CanhNet
+from companion.perception.models.fan import FanHybridLike
 from companion.perception.models.resnet import FPN, DeepLabV3, PSPNet
 from companion.perception.models.segformer import SegformerB0Like
 
@@ -49,6 +50,11 @@ REGISTRY: dict[str, Architecture] = {
             "segformer-b0h",
             "Segformer-B0-like, half width (16-32-80-128)",
             lambda n: SegformerB0Like(n),
+        ),
+        Architecture(
+            "fan-h",
+            "FAN-Hybrid-like: conv stem, 4 fully attentional blocks (width 128), MLP decoder",
+            lambda n: FanHybridLike(n),
         ),
     )
 }

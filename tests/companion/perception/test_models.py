@@ -10,6 +10,7 @@ from companion.perception.losses import combined_loss, segmentation_loss
 from companion.perception.models import REGISTRY, build
 from companion.perception.models.blocks import AttentionBlock
 from companion.perception.models.canh import CanhNet
+from companion.perception.models.fan import ChannelAttention
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
@@ -47,6 +48,29 @@ def test_attention_block_follows_its_equations_on_a_tiny_tensor() -> None:
                 f_prime[0, o, y, x] = (padded[0, :, y : y + 3, x : x + 3] * w2[o]).sum() + b2[o]
     expected = f + f_prime * g_prime[:, :, None, None]
     assert torch.allclose(block(f), expected, atol=1e-6)
+
+
+def test_fan_channel_attention_follows_its_equations_on_a_tiny_tensor() -> None:
+    torch.manual_seed(1)
+    block = ChannelAttention(dim=4, heads=2, mlp_ratio=1.0).eval()
+    with torch.no_grad():
+        block.temperature.copy_(torch.tensor([0.5, 2.0]).reshape(2, 1, 1))
+    x = torch.randn(1, 6, 4)  # 6 tokens on a 2x3 grid, 2 heads of 2 channels
+    # By hand, per head:
+    # a_c = sigmoid(sum_t softmax_t(q)[t, c] * mean_j softmax_t(x)[t, j]) * tau;
+    # out[t, c] = a_c * LayerNorm(mlp(x))[t, c].
+    q = x[0] @ block.q.weight.T + block.q.bias
+    v = block.norm(block.mlp(x, 2, 3))[0]
+    expected = torch.zeros(6, 4)
+    for head, tau in enumerate((0.5, 2.0)):
+        cols = slice(2 * head, 2 * head + 2)
+        sq = torch.softmax(q[:, cols], dim=0)
+        sk = torch.softmax(x[0, :, cols], dim=0).mean(dim=1)
+        for c in range(2):
+            a = torch.sigmoid((sq[:, c] * sk).sum()) * tau
+            expected[:, 2 * head + c] = a * v[:, 2 * head + c]
+    with torch.no_grad():
+        assert torch.allclose(block(x, 2, 3)[0], expected, atol=1e-6)
 
 
 def test_auxiliary_loss_weighting() -> None:
