@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from companion.errors import ModelError
+from companion.errors import ConfigError, ModelError
 from companion.perception.data import normalise
 from companion.perception.models import build
 
@@ -82,7 +82,11 @@ def export_onnx(weights: Path, out: Path, opset: int = 17) -> ModelInfo:
 
 
 class Segmenter:
-    """Segments BGR frames. ``threads``: intra-op threads of the back end.
+    """Segments BGR frames. ``threads``: intra-op threads of the back end (>= 1).
+
+    With ONNX Runtime the count belongs to this Segmenter's session. Torch has
+    no per-model setting, so the torch back end sets the whole process's
+    intra-op thread count (``torch.set_num_threads``).
 
     ``model``: a ``.pt`` weights file (torch) or an ``.onnx`` file (onnx); with
     backend "onnx" and a ``.pt`` file, the ``.onnx`` beside it is used.
@@ -91,6 +95,8 @@ class Segmenter:
     def __init__(self, model: Path, backend: Backend = "torch", threads: int = 2) -> None:
         if backend not in ("torch", "onnx"):
             raise ModelError(str(model), f"unknown backend {backend!r}; use torch or onnx")
+        if threads < 1:
+            raise ConfigError("threads", f"must be at least 1, got {threads}")
         self.backend = backend
         self.threads = threads
         self._session: Any = None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from companion.errors import ModelError
+from companion.errors import ConfigError, ModelError
 from companion.perception.models import build
 from companion.perception.segmenter import ONNX_TOLERANCE, Segmenter, export_onnx
 from companion.perception.taxonomy import NUM_CLASSES
@@ -67,3 +67,9 @@ def test_missing_or_foreign_files_raise_model_error(tmp_path: Path) -> None:
     assert info.value.path == str(junk)
     with pytest.raises(ModelError, match="export onnx"):
         Segmenter(tmp_path / "absent.pt", "onnx")
+
+
+def test_thread_count_is_validated(weights: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        Segmenter(weights, threads=0)
+    assert info.value.field == "threads"
