@@ -206,7 +206,8 @@ def run(
     command: str | None = None,
     steps: int = 1500,
 ) -> dict[str, Any]:
-    """Make the data, train the gate with and without the reference input, save the better."""
+    """Make the data, train the gate with and without the reference input, and save the one
+    that scores better on the training flights."""
     t0 = time.monotonic()
     samples: list[GateSample] = []
     for w, world in enumerate(worlds):
@@ -227,8 +228,9 @@ def run(
             f"TPR={held_scores.true_positive_rate:.3f} TNR={held_scores.true_negative_rate:.3f} "
             f"(yes share {held_scores.yes_share:.2f}, {held_scores.frames} frames)"
         )
-        if best is None or held_scores.accuracy > best[0]:
-            best = (held_scores.accuracy, weights)
+        # Chosen on the training flights: the held-out flights only report.
+        if best is None or train_scores.accuracy > best[0]:
+            best = (train_scores.accuracy, weights)
     assert best is not None
     latency = gate_latency_ms(best[1])
     meta: dict[str, object] = {
