@@ -9,31 +9,34 @@ import pytest
 import torch
 
 from companion.errors import ConfigError, ModelError
-from companion.perception.models import build
+from companion.perception.models import REGISTRY, build
 from companion.perception.segmenter import ONNX_TOLERANCE, Segmenter, export_onnx
 from companion.perception.taxonomy import NUM_CLASSES
 
 
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def save_untrained(arch: str, path: Path, input_hw: tuple[int, int]) -> Path:
     torch.manual_seed(0)
-    model = build("canh", NUM_CLASSES)
+    model = build(arch, NUM_CLASSES)
     # Move the BatchNorm statistics off their initial values so that the test sees real logits.
     model.train()
     with torch.no_grad():
         for _ in range(3):
-            model(torch.randn(4, 3, 64, 96) * 2.0)
-    path = tmp_path_factory.mktemp("w") / "canh.pt"
+            model(torch.randn(4, 3, *input_hw) * 2.0)
     torch.save(
         {
-            "arch": "canh",
+            "arch": arch,
             "num_classes": NUM_CLASSES,
-            "input_hw": [64, 96],
+            "input_hw": list(input_hw),
             "state_dict": model.state_dict(),
         },
         path,
     )
     return path
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return save_untrained("canh", tmp_path_factory.mktemp("w") / "canh.pt", (64, 96))
 
 
 @pytest.mark.parametrize("hw", [(480, 640), (101, 77), (1000, 1500)])
@@ -55,6 +58,19 @@ def test_onnx_runtime_matches_torch(weights: Path, tmp_path: Path) -> None:
     assert float(np.abs(a).max()) > 0.1  # real logits, not a near-zero output
     assert float(np.abs(a - b).max()) <= ONNX_TOLERANCE
     assert np.mean(torch_seg(frame) == onnx_seg(frame)) > 0.999
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arch", sorted(REGISTRY))
+def test_every_network_exports_to_onnx_within_tolerance(arch: str, tmp_path: Path) -> None:
+    # 128x192: PSPNet's pooling bins (1, 2, 4, 8) divide its stride-8 grid of 16x24.
+    pt = save_untrained(arch, tmp_path / f"{arch}.pt", (128, 192))
+    export_onnx(pt, tmp_path / f"{arch}.onnx")
+    torch_seg, onnx_seg = Segmenter(pt, "torch", 1), Segmenter(tmp_path / f"{arch}.onnx", "onnx", 1)
+    x = torch_seg.preprocess(np.random.default_rng(2).integers(0, 256, (200, 300, 3), np.uint8))
+    a, b = torch_seg.logits(x), onnx_seg.logits(x)
+    assert float(np.abs(a).max()) > 0.1
+    assert float(np.abs(a - b).max()) <= ONNX_TOLERANCE
 
 
 def test_missing_or_foreign_files_raise_model_error(tmp_path: Path) -> None:
