@@ -73,9 +73,9 @@ def list_ids(root: Path) -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in folder.glob("*.jpg")))
 
 
-def pair_paths(root: Path, image_id: str) -> tuple[Path, Path]:
-    """The image and label files of one ID in either layout."""
-    if layout_of(root) == "sdd":
+def pair_paths(root: Path, image_id: str, layout: str) -> tuple[Path, Path]:
+    """The image and label files of one ID in a folder of ``layout`` (:func:`layout_of`)."""
+    if layout == "sdd":
         return root / SDD_IMAGES / f"{image_id}.jpg", root / SDD_LABELS / f"{image_id}.png"
     return root / "images" / f"{image_id}.jpg", root / "labels" / f"{image_id}.png"
 
@@ -83,7 +83,7 @@ def pair_paths(root: Path, image_id: str) -> tuple[Path, Path]:
 def read_pair(root: Path, image_id: str) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
     """One image (H, W, 3 RGB) and its class-index mask (H, W) at full size."""
     layout = layout_of(root)
-    image_path, label_path = pair_paths(root, image_id)
+    image_path, label_path = pair_paths(root, image_id, layout)
     bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ConfigError("data", f"{image_path}: missing or unreadable")
@@ -118,8 +118,9 @@ def load_split(
     """
     height, width = size_hw
     digest = hashlib.sha1(f"{root.resolve()}|{','.join(ids)}|{height}x{width}|v2".encode())
+    layout = layout_of(root)
     for image_id in ids:
-        for path in pair_paths(root, image_id):
+        for path in pair_paths(root, image_id, layout):
             try:
                 st = path.stat()
             except OSError:

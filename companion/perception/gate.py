@@ -72,8 +72,8 @@ def pooled_patches(
     # these integer sums exactly while P * P * 255 < 2**24 (P <= 256).
     row_sums = np.empty((rows, w * channels), np.int32)
     for r in range(rows):
-        cv2.reduce(flat[r * ph : (r + 1) * ph], 0, cv2.REDUCE_SUM, dst=row_sums[r : r + 1],
-                   dtype=cv2.CV_32S)  # fmt: skip
+        band = flat[r * ph : (r + 1) * ph]
+        cv2.reduce(band, 0, cv2.REDUCE_SUM, dst=row_sums[r : r + 1], dtype=cv2.CV_32S)
     dtype = np.float32 if ph * pw * 255 < 2**24 else np.float64
     sums = row_sums.astype(dtype) @ _column_blocks(cols, pw, channels).astype(dtype, copy=False)
     return np.asarray(sums.reshape(-1) / (ph * pw * 255.0), np.float32)
