@@ -55,6 +55,8 @@ MAV_RESULT_DENIED = int(mavlink.MAV_RESULT_DENIED)
 MAV_RESULT_UNSUPPORTED = int(mavlink.MAV_RESULT_UNSUPPORTED)
 MAV_RESULT_FAILED = int(mavlink.MAV_RESULT_FAILED)
 
+MAX_STEP_S = 0.05  # longest physics step: the kinematics stay smooth below it
+MAX_CATCH_UP_S = 2.0  # a late tick makes up at most this much time
 FORCE_MAGIC = 21196  # param2 of ARM_DISARM that forces it, per the MAVLink spec
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits (MAVLink POSITION_TARGET_TYPEMASK).
@@ -386,12 +388,23 @@ class MockVehicle:
             if delay > 0:
                 await asyncio.sleep(delay)
             elif delay < -0.25:
-                next_tick = self._loop.time()  # far behind (debugger, suspend): resynchronise
+                next_tick = self._loop.time()  # far behind: tick on from now
             now = self.now_s()
-            tick_dt = min(max(now - self._t_s, 1e-4), 0.05)
-            self._t_s = now
-            self._tick(tick_dt)
-            self.error = self._error_model.step(self.truth, tick_dt)
+            elapsed = now - self._t_s
+            if elapsed > MAX_CATCH_UP_S:
+                # A pause this long is a debugger or a suspended process: the time is dropped.
+                self._t_s = now - dt
+                elapsed = dt
+            # A late tick (a busy or paused host) is made up in steps of at most
+            # MAX_STEP_S, so that vehicle time keeps pace with the wall clock that
+            # the autopilot's clients and timeouts run on.
+            steps = max(1, math.ceil(elapsed / MAX_STEP_S))
+            step_dt = max(elapsed / steps, 1e-4)
+            for _ in range(steps):
+                self._t_s += step_dt
+                self._tick(step_dt)
+                self.error = self._error_model.step(self.truth, step_dt)
+            self._t_s = max(self._t_s, now)
             if truth_log is not None:
                 truth_log.record(now, self.truth, self.error, self.mode.name, self.armed)
             self._send_telemetry()

@@ -56,6 +56,26 @@ def test_full_flight(flavour: str) -> None:
         assert thread.vehicle.truth.on_ground
 
 
+def test_vehicle_time_keeps_pace_with_the_wall_clock_through_a_stall() -> None:
+    with flying_mock("ardupilot") as (thread, pilot):
+        take_off(pilot, "ardupilot", 5.0)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 4, 0) == m.MAV_RESULT_ACCEPTED
+
+        def turn() -> None:
+            pilot.velocity(0, 0, 0, math.radians(30.0), body=True)
+
+        pilot.stream(1.0, lambda: pilot.velocity(0, 0, 0, 0.0, body=True))
+        yaw0 = pilot.seen.yaw_deg
+        pilot.stream(1.0, turn)
+        # The mock's loop stalls for 0.8 s mid-turn (a busy or paused host); the
+        # vehicle keeps turning meanwhile, as a real one would.
+        thread.call(time.sleep, 0.8)
+        pilot.stream(2.0, turn)
+        pilot.stream(1.0, lambda: pilot.velocity(0, 0, 0, 0.0, body=True))
+        turned = (pilot.seen.yaw_deg - yaw0) % 360.0
+        assert abs(turned - 90.0) < 5.0, f"turned {turned:.1f} deg in 3 s at 30 deg/s"
+
+
 def test_offboard_refused_without_a_setpoint_stream() -> None:
     with flying_mock("px4") as (_, pilot):
         pilot.pump(2.5)  # estimator ready
