@@ -28,8 +28,8 @@ WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
 def maps() -> list[tuple[str, PlanningMap]]:
     out = []
     try:
-        from companion.planning.offline import site_planning_map
-        from sitl_mock.world import load_world
+        from companion.core.sitemap import load_world
+        from simtools.offline import site_planning_map
 
         for folder in sorted(WORLDS.glob("*/world.yaml")):
             world = load_world(folder.parent)

@@ -18,9 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.perception.camera import CameraModel, Pose, ground_intersections
+from companion.core.camera_model import CameraModel, Pose, ground_intersections
+from companion.core.sitemap import load_world
 from sitl_mock.render import CameraEffects, render, render_jpeg
-from sitl_mock.world import load_world
 
 WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
 

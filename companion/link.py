@@ -11,10 +11,11 @@ path and the command watchdog in the application are what stop the vehicle.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import enum
 import logging
 import math
+import threading
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Self
@@ -22,6 +23,90 @@ from typing import Any, Self
 from companion.errors import ConfigError, LinkError, VehicleRefused
 
 log = logging.getLogger(__name__)
+mavsdk_log = logging.getLogger("mavsdk")
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One telemetry stream the companion relies on.
+
+    Attributes:
+        name: what the user reads in messages.
+        message: the MAVLink message that carries it (for the error message).
+        set_rate: name of MAVSDK's ``telemetry.set_rate_*`` call; None where the
+            rate cannot be set (MAVSDK derives it from other messages).
+        subscribe: name of MAVSDK's ``telemetry.subscribe_*`` generator whose first
+            value proves the stream arrives.
+        rate_hz: the rate asked for.
+    """
+
+    name: str
+    message: str
+    set_rate: str | None
+    subscribe: str
+    rate_hz: float
+
+
+# What the application reads, and the rate it needs. A real ArduCopter streams
+# none of these until asked (its per-link stream rates default to 0); PX4 streams
+# them by default, and asking again is harmless.
+STREAMS: tuple[Stream, ...] = (
+    Stream("health", "SYS_STATUS", "set_rate_health", "subscribe_health", 2.0),
+    Stream(
+        "position/velocity NED",
+        "LOCAL_POSITION_NED",
+        "set_rate_position_velocity_ned",
+        "subscribe_position_velocity_ned",
+        20.0,
+    ),
+    Stream("position", "GLOBAL_POSITION_INT", "set_rate_position", "subscribe_position", 10.0),
+    Stream("attitude", "ATTITUDE", "set_rate_attitude_euler", "subscribe_attitude_euler", 20.0),
+    Stream("battery", "BATTERY_STATUS or SYS_STATUS", "set_rate_battery", "subscribe_battery", 2.0),
+    Stream("GPS", "GPS_RAW_INT", "set_rate_gps_info", "subscribe_gps_info", 2.0),
+    Stream(
+        "landed state",
+        "EXTENDED_SYS_STATE",
+        "set_rate_landed_state",
+        "subscribe_landed_state",
+        2.0,
+    ),
+)
+
+_MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+_bridge_lock = threading.Lock()
+_bridge_installed = False
+
+
+def install_mavsdk_log_bridge() -> None:
+    """Route MAVSDK's native log into the ``mavsdk`` Python logger (idempotent).
+
+    Without it MAVSDK prints every debug line to stdout. The callback arrives on
+    MAVSDK's own thread; logging is thread-safe.
+    """
+    global _bridge_installed
+    with _bridge_lock:
+        if _bridge_installed:
+            return
+        from mavsdk.logging import log_subscribe
+
+        def forward(level: Any, message: str, file: str | None, line: int) -> bool:
+            mavsdk_log.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message)
+            return True  # handled: MAVSDK prints nothing itself
+
+        log_subscribe(forward)
+        _bridge_installed = True
+
+
+def configure_logging(verbosity: int = 0) -> None:
+    """The command-line programs' logging: WARNING by default, ``-v`` INFO, ``-vv`` DEBUG.
+
+    MAVSDK's own log follows the same level (through :func:`install_mavsdk_log_bridge`).
+    """
+    level = logging.WARNING if verbosity <= 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger().setLevel(level)
+    mavsdk_log.setLevel(level)
+
 
 _SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
@@ -35,11 +120,16 @@ class LinkConfig:
             ``serial:///dev/ttyAMA0:921600``.
         discovery_timeout_s: how long to wait for the autopilot's first heartbeat.
         command_timeout_s: deadline for each command during the failsafe exit.
+        stream_timeout_s: how long each telemetry stream of :data:`STREAMS` may take
+            to arrive after its rate was asked for; None does not wait for them (a
+            real ArduCopter sends LOCAL_POSITION_NED only once its EKF uses GPS,
+            about 40 s after boot, hence the generous default).
     """
 
     url: str
     discovery_timeout_s: float = 10.0
     command_timeout_s: float = 3.0
+    stream_timeout_s: float | None = 60.0
 
     def __post_init__(self) -> None:
         if not self.url.startswith(_SCHEMES):
@@ -48,6 +138,8 @@ class LinkConfig:
             raise ConfigError("link.discovery_timeout_s", "must be > 0")
         if not self.command_timeout_s > 0:
             raise ConfigError("link.command_timeout_s", "must be > 0")
+        if self.stream_timeout_s is not None and not self.stream_timeout_s > 0:
+            raise ConfigError("link.stream_timeout_s", "must be > 0 or None")
 
 
 @dataclass(frozen=True)
@@ -84,6 +176,7 @@ class VehicleLink:
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+        install_mavsdk_log_bridge()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._sdk = Mavsdk(cfg)
         try:
@@ -101,7 +194,89 @@ class VehicleLink:
         self.telemetry = TelemetryAsync(self.system)
         self.action = ActionAsync(self.system)
         self.offboard = OffboardAsync(self.system)
+        try:
+            await self.request_streams()
+            if self.config.stream_timeout_s is not None:
+                await self.wait_for_streams(self.config.stream_timeout_s)
+        except BaseException:
+            await self._destroy()
+            raise
         return self
+
+    async def request_streams(self) -> None:
+        """Ask the autopilot for every stream of :data:`STREAMS` at its rate.
+
+        A refusal is logged, not raised: whether the stream then arrives is what
+        :meth:`wait_for_streams` checks (PX4 streams most of them unasked).
+        """
+        for stream in STREAMS:
+            if stream.set_rate is None:
+                continue
+            try:
+                async with asyncio.timeout(self.config.command_timeout_s):
+                    await getattr(self.telemetry, stream.set_rate)(stream.rate_hz)
+            except TimeoutError:
+                log.warning("rate for %s (%s): no answer", stream.name, stream.message)
+            except Exception as exc:  # MAVSDK's TelemetryError carries the answer in .result
+                result = getattr(exc, "result", None)
+                reason = getattr(result, "result", None) or result or exc
+                log.warning("rate for %s (%s) refused: %s", stream.name, stream.message, reason)
+
+    async def wait_for_streams(self, timeout_s: float) -> None:
+        """Return once every stream of :data:`STREAMS` has delivered a value.
+
+        Raises:
+            LinkError: naming every stream (and its MAVLink message) that did not
+                arrive within ``timeout_s``.
+        """
+
+        async def first(stream: Stream) -> Stream | None:
+            updates: AsyncIterator[Any] = getattr(self.telemetry, stream.subscribe)()
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await anext(updates)
+                return None
+            except TimeoutError:
+                return stream
+            finally:
+                await updates.aclose()  # type: ignore[attr-defined]
+
+        async with asyncio.TaskGroup() as tg:
+            tasks = [tg.create_task(first(s), name=f"stream-{s.name}") for s in STREAMS]
+        missing = [s for t in tasks if (s := t.result()) is not None]
+        if missing:
+            names = ", ".join(f"{s.name} ({s.message})" for s in missing)
+            raise LinkError(
+                self.config.url,
+                f"no {names} within {timeout_s:g} s of asking for it; "
+                "check the autopilot's stream-rate parameters (ArduPilot: SRn_*/MAVn_*)",
+            )
+
+    async def keep_streams(self, poll_s: float = 0.5) -> None:
+        """Run for the link's lifetime: ask for the streams again after every reconnect.
+
+        An autopilot that rebooted (or a link through a radio that dropped) has
+        forgotten the rates it was asked for. Run it as a named task beside the
+        flight; it returns only when cancelled.
+        """
+        was_connected = True
+        while True:
+            connected = bool(await self.system.is_connected())
+            if connected and not was_connected:
+                log.warning("link back: asking for the telemetry streams again")
+                await self.request_streams()
+            was_connected = connected
+            await asyncio.sleep(poll_s)
+
+    async def wait_for_telemetry(self, timeout_s: float) -> LinkStatus:
+        """The status once position and health read valid, or the last one at the deadline."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        status = await self.status()
+        while (status.north_m is None or not status.health_ok) and loop.time() < deadline:
+            await asyncio.sleep(0.25)
+            status = await self.status()
+        return status
 
     async def __aexit__(
         self,
@@ -138,17 +313,21 @@ class VehicleLink:
     async def _destroy(self) -> None:
         if self._sdk is not None:
             sdk, self._sdk = self._sdk, None
-            with contextlib.suppress(Exception):
-                await sdk.destroy()
+            # MAVSDK 4's destroy() is synchronous and joins its threads: off the loop.
+            await asyncio.to_thread(sdk.destroy)
 
     async def status(self) -> LinkStatus:
         """Latest telemetry (each value under a short deadline)."""
 
+        from mavsdk.exceptions import MavsdkError
+
         async def value(coro: Any) -> Any:
+            # Only "no value yet" becomes None: a bug here must surface, not read as
+            # a missing stream.
             try:
                 async with asyncio.timeout(2.0):
                     return await coro
-            except Exception:
+            except (TimeoutError, MavsdkError):
                 return None
 
         def real(x: float | None) -> float | None:

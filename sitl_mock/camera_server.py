@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
 from sitl_mock.drift import Placement
 from sitl_mock.dynamics import VehicleState
 from sitl_mock.render import CameraEffects, render_jpeg

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.perception.camera import CameraModel
+from companion.core.camera_model import CameraModel
 from sitl_mock.camera_server import CameraServerConfig
 from sitl_mock.faults import FaultPlan, TimeWindow
 from sitl_mock.links import LinkSpec
@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _world(args: argparse.Namespace) -> int:
-    from sitl_mock.world import load_world, save_world
+    from companion.core.sitemap import load_world, save_world
     from sitl_mock.worldgen import generate
     from sitl_mock.worldshow import show
 

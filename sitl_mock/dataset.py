@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
+from companion.core.sitemap import load_world
 from sitl_mock.render import CameraEffects, render
-from sitl_mock.world import load_world
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.camera import CameraModel, Pose, ground_intersections
+from companion.core.camera_model import CameraModel, Pose, ground_intersections
+from companion.core.sitemap import DriftParams, World
 from sitl_mock.dynamics import VehicleState
 from sitl_mock.estimation import EstimateError
-from sitl_mock.world import DriftParams, World
 
 EARTH_RADIUS_M = 6_378_137.0
 

@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.camera import CameraModel, Pose, ground_to_image_homography
-from sitl_mock.world import World
+from companion.core.camera_model import CameraModel, Pose, ground_to_image_homography
+from companion.core.sitemap import World
 
 U8 = npt.NDArray[np.uint8]
 

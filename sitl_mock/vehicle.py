@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.perception.camera import CameraModel
+from companion.core.camera_model import CameraModel
+from companion.core.sitemap import load_world
 from sitl_mock import telemetry as tm
 from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.drift import Placement, VisualDrift
@@ -45,7 +46,6 @@ from sitl_mock.faults import FaultPlan, TimeWindow, close_windows
 from sitl_mock.links import Channel, Link, LinkSpec
 from sitl_mock.modes import Behaviour, Flavour, Mode, decode_do_set_mode, mode_by_custom, mode_for
 from sitl_mock.params import ParamStore
-from sitl_mock.world import load_world
 
 log = logging.getLogger(__name__)
 

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.taxonomy import INDEX
-from sitl_mock.world import Building, DriftParams, World
+from companion.core.sitemap import Building, DriftParams, World
+from companion.core.taxonomy import INDEX
 
 U8 = npt.NDArray[np.uint8]
 C = INDEX

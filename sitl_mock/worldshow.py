@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.perception.taxonomy import CLASSES, PALETTE_RGB
-from sitl_mock.world import World
+from companion.core.sitemap import World
+from companion.core.taxonomy import CLASSES, PALETTE_RGB
 
 
 def show(world: World, out: Path, max_side_px: int = 800) -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.perception.taxonomy import INDEX, PALETTE_RGB
-from sitl_mock.world import DriftParams, World
+from companion.core.sitemap import DriftParams, World
+from companion.core.taxonomy import INDEX, PALETTE_RGB
 
 
 def flat_world(

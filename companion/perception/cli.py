@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
 from typing import Any
 
-import sitl_mock
 from companion.errors import ConfigError
 
 SPLITS_DIR = Path(__file__).resolve().parent.parent / "data" / "splits"
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "data" / "weights"
-WORLDS_DIR = Path(sitl_mock.__file__).resolve().parent / "worlds"
 
 
 def _hw(text: str) -> tuple[int, int]:
@@ -25,7 +22,9 @@ def _hw(text: str) -> tuple[int, int]:
     return h, w
 
 
-def add_parsers(sub: Any) -> None:
+def add_parsers(sub: Any) -> dict[str, Any]:
+    """Add ``train``, ``eval`` and ``export``; returns their sub-command groups by name,
+    so that plugins (``companion.commands`` entry points) can add to them."""
     train = sub.add_parser("train", help="train a perception model (resumable)")
     tsub = train.add_subparsers(dest="what", required=True)
     seg = tsub.add_parser("segmentation", help="train a segmentation network")
@@ -52,15 +51,6 @@ def add_parsers(sub: Any) -> None:
     seg.add_argument("--val-every", type=int, default=2)
     seg.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this")
 
-    gate = tsub.add_parser("gate", help="train the keyframe gate on flights over worlds")
-    gate.add_argument(
-        "--world", type=Path, action="append", default=None, help="world folder; repeatable"
-    )
-    gate.add_argument("--out", type=Path, default=WEIGHTS_DIR / "gate.json")
-    gate.add_argument("--flights-per-world", type=int, default=48)
-    gate.add_argument("--frames-per-flight", type=int, default=40)
-    gate.add_argument("--seed", type=int, default=0)
-
     evaluate = sub.add_parser("eval", help="score a perception model")
     esub = evaluate.add_subparsers(dest="what", required=True)
     eseg = esub.add_parser("segmentation", help="per-class IoU and mIoU on a data folder")
@@ -71,24 +61,23 @@ def add_parsers(sub: Any) -> None:
     eseg.add_argument("--threads", type=int, default=2)
     eseg.add_argument("--confusion", type=Path, default=None, help="write the confusion matrix PNG")
 
-    egate = esub.add_parser("gate", help="accuracy and TPR of the gate on held-out flights")
-    egate.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "gate.json")
-    egate.add_argument("--world", type=Path, action="append", default=None)
-
     export = sub.add_parser("export", help="export a model")
     xsub = export.add_subparsers(dest="what", required=True)
     onnx = xsub.add_parser("onnx", help="ONNX at the model's input size")
     onnx.add_argument("--weights", type=Path, required=True)
     onnx.add_argument("--out", type=Path, default=None, help="default: beside the weights, .onnx")
+    for leaf in (seg, eseg, onnx):
+        leaf.set_defaults(handler=run)
+    return {"train": tsub, "eval": esub, "export": xsub}
 
 
 def _eval_segmentation(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from companion.core.taxonomy import NUM_CLASSES
     from companion.perception import data as pdata
     from companion.perception.metrics import confusion, confusion_png, scores
     from companion.perception.segmenter import Segmenter
-    from companion.perception.taxonomy import NUM_CLASSES
     from companion.perception.train import cost_groups
 
     ids = pdata.read_ids(args.ids) if args.ids else pdata.list_ids(args.sdd)
@@ -113,40 +102,12 @@ def _eval_segmentation(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.command == "eval" and args.what == "segmentation":
         return _eval_segmentation(args)
-    if args.command == "eval" and args.what == "gate":
-        from companion.perception.gate import GateWeights
-        from companion.perception.gate_train import GateDataConfig, evaluate, gate_latency_ms
-
-        weights = GateWeights.load(args.weights)
-        worlds = args.world or [WORLDS_DIR / "baxall", WORLDS_DIR / "singapore"]
-        raw = json.loads(args.weights.read_text()).get("meta", {}).get("data_config", {})
-        data = GateDataConfig(
-            flights_per_world=int(raw.get("flights_per_world", 48)),
-            frames_per_flight=int(raw.get("frames_per_flight", 40)),
-            seed=int(raw.get("seed", 0)),
-        )
-        result = evaluate(weights, worlds, data)
-        print(
-            f"{result.frames} held-out frames (yes share {result.yes_share:.2f}): "
-            f"TNR={result.true_negative_rate:.3f} latency_ms={gate_latency_ms(weights):.4f}"
-        )
-        print(f"accuracy={result.accuracy:.3f} TPR={result.true_positive_rate:.3f}")
-        return 0
     if args.command == "export" and args.what == "onnx":
         from companion.perception.segmenter import export_onnx
 
         out = args.out or args.weights.with_suffix(".onnx")
         info = export_onnx(args.weights, out)
         print(f"wrote {out} ({info.arch}, input {info.input_hw[0]}x{info.input_hw[1]})")
-        return 0
-    if args.command == "train" and args.what == "gate":
-        from companion.perception.gate_train import GateDataConfig
-        from companion.perception.gate_train import run as train_gate
-
-        worlds = args.world or [WORLDS_DIR / "baxall", WORLDS_DIR / "singapore"]
-        data = GateDataConfig(args.flights_per_world, args.frames_per_flight, seed=args.seed)
-        command = "companion " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        train_gate(worlds, args.out, data, command=command)
         return 0
     if args.command == "train" and args.what == "segmentation":
         from companion.perception.train import TrainConfig, train

@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.taxonomy import NUM_CLASSES, rgb_to_index
 from companion.errors import ConfigError
-from companion.perception.taxonomy import NUM_CLASSES, rgb_to_index
 
 # ImageNet statistics: the networks are trained from scratch, but these keep inputs near N(0, 1).
 MEAN_RGB = np.array([0.485, 0.456, 0.406], dtype=np.float32)

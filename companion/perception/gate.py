@@ -31,8 +31,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from companion.core.camera_model import CameraModel, Pose
 from companion.errors import ModelError
-from companion.perception.camera import CameraModel, Pose
 from companion.planning.costmap import CostMap, CostMapConfig, integrate, project_mask
 from companion.planning.costs import CostProfile
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.taxonomy import NAMES, NUM_CLASSES, index_to_rgb
+from companion.core.taxonomy import NAMES, NUM_CLASSES, index_to_rgb
 
 IGNORE = 0  # unlabeled pixels are not scored
 

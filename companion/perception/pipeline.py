@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
 from companion.perception.gate import GateWeights
 from companion.planning.costmap import CostMap, CostMapConfig, integrate
 from companion.planning.costs import CostProfile

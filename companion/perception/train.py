@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from companion.core.taxonomy import NAMES, NUM_CLASSES
 from companion.errors import ConfigError
 from companion.perception import data as pdata
 from companion.perception.losses import combined_loss, segmentation_loss
 from companion.perception.metrics import confusion, confusion_png, scores
 from companion.perception.models import REGISTRY, build
-from companion.perception.taxonomy import NAMES, NUM_CLASSES
 from companion.planning.costs import get_profile
 
 

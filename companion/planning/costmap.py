@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.camera_model import CameraModel, Pose, ground_intersections
 from companion.errors import ConfigError
-from companion.perception.camera import CameraModel, Pose, ground_intersections
 from companion.planning.costs import CostProfile
 
 F32 = npt.NDArray[np.float32]

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.taxonomy import INDEX, NAMES, NUM_CLASSES
 from companion.errors import ConfigError
-from companion.perception.taxonomy import INDEX, NAMES, NUM_CLASSES
 
 DEFAULT_COSTS: Mapping[str, float] = {
     "unlabeled": 0.5,

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel
+from companion.core.camera_model import CameraModel
 from sitl_mock.camera_server import CameraServerConfig
 from tests.sitl_mock.pilot import custom, flying_mock, m, take_off
 

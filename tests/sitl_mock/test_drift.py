@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.perception.camera import CameraModel
+from companion.core.camera_model import CameraModel
 from sitl_mock.drift import Placement, VisualDrift
 from sitl_mock.dynamics import VehicleState
 from sitl_mock.estimation import TruthLog, read_truth_log
@@ -92,10 +92,10 @@ def test_placement_maps_home_into_the_world() -> None:
 def test_vehicle_over_a_world_reports_the_shadow_in_gps_raw_int() -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+    from companion.core.sitemap import load_world
     from sitl_mock import LinkSpec, VehicleConfig
     from sitl_mock.telemetry import gps_raw_int
     from sitl_mock.vehicle import MockVehicle
-    from sitl_mock.world import load_world
 
     singapore = Path(__file__).resolve().parents[2] / "sitl_mock" / "worlds" / "singapore"
     world = load_world(singapore)

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel, Pose, project_ground_points
+from companion.core.camera_model import CameraModel, Pose, project_ground_points
 from sitl_mock.render import CameraEffects, render
 from tests.worlds import flat_world
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.perception.taxonomy import INDEX
-from sitl_mock.world import load_world, save_world
+from companion.core.sitemap import load_world, save_world
+from companion.core.taxonomy import INDEX
 from sitl_mock.worldgen import generate
 
 WORLDS = Path(__file__).resolve().parents[2] / "sitl_mock" / "worlds"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
 from companion.perception.gate import (
     GateConfig,
     GateWeights,

@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
+from companion.core.sitemap import load_world
 from companion.perception.segmenter import Segmenter
 from sitl_mock.render import render
-from sitl_mock.world import load_world
 
 ROOT = Path(__file__).resolve().parents[3]
 WEIGHTS = ROOT / "companion" / "data" / "weights"

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
+from companion.core.sitemap import load_world
 from companion.perception.gate import GateConfig, GateWeights
 from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
 from companion.perception.segmenter import Segmenter
 from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
 from companion.planning.costs import get_profile
 from sitl_mock.render import render
-from sitl_mock.world import load_world
 
 ROOT = Path(__file__).resolve().parents[3]
 CAMERA = CameraModel(384, 256, math.radians(70.0))

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from companion.core.taxonomy import NUM_CLASSES
 from companion.errors import ConfigError, ModelError
 from companion.perception.models import REGISTRY, build
 from companion.perception.segmenter import ONNX_TOLERANCE, Segmenter, export_onnx
-from companion.perception.taxonomy import NUM_CLASSES
 
 
 def save_untrained(arch: str, path: Path, input_hw: tuple[int, int]) -> Path:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel
+from companion.core.camera_model import CameraModel
 from companion.perception.train import TrainConfig, train
 from sitl_mock.dataset import DatasetConfig, write_dataset
 

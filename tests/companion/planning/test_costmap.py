@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
 from companion.planning.costmap import (
     CostMapConfig,
     GridSpec,

@@ -16,7 +16,7 @@ from companion.planning.dwa import (
     score,
 )
 from companion.planning.planner import PlannerConfig
-from companion.planning.simulate import fly
+from simtools.simulate import fly
 from tests.companion.planning.helpers import make_map
 
 CFG = DwaConfig(samples=300)

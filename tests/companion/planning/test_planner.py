@@ -4,7 +4,7 @@ import pytest
 from companion.planning import planner as planner_mod
 from companion.planning.dwa import DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
-from companion.planning.simulate import fly
+from simtools.simulate import fly
 from tests.companion.planning.helpers import make_map
 
 

@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from companion.perception.taxonomy import INDEX, NAMES, NUM_CLASSES
+from companion.core.taxonomy import INDEX, NAMES, NUM_CLASSES
 
 U8 = npt.NDArray[np.uint8]
 

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from companion.perception.camera import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose
 from companion.perception.gate import (
     GateConfig,
     GateWeights,
@@ -65,8 +65,8 @@ def fly_world(
 ) -> list[GateSample]:
     """Labelled frames from ``config.flights_per_world`` flights over one world
     (``only_held_out``: just the flights that training leaves out)."""
+    from companion.core.sitemap import load_world
     from sitl_mock.render import CameraEffects, render
-    from sitl_mock.world import load_world
 
     world = load_world(world_dir)
     profile = get_profile(world.preset if world.preset in PROFILES else "default")

@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.camera_model import Pose
 from companion.errors import LinkError
-from companion.perception.camera import Pose
 
 log = logging.getLogger(__name__)
 

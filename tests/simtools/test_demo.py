@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.demo import run_demo
+from simtools.demo import run_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -10,11 +10,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from companion.core.sitemap import World, load_world
 from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, planning_map_from_cost
 from companion.planning.costs import CostProfile, get_profile
 from companion.planning.planner import PlannerConfig
-from companion.planning.simulate import Flight, fly
-from sitl_mock.world import World, load_world
+from simtools.simulate import Flight, fly
 
 
 def site_planning_map(world: World, profile: CostProfile, config: CostMapConfig) -> PlanningMap:

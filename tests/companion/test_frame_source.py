@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.camera import MjpegCamera
+from companion.core.camera_model import CameraModel
+from companion.core.sitemap import load_world
 from companion.errors import LinkError
-from companion.perception.camera import CameraModel
+from companion.frame_source import MjpegCamera
 from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.drift import Placement
 from sitl_mock.dynamics import VehicleState
-from sitl_mock.world import load_world
 
 pytestmark = [pytest.mark.integration]
 

@@ -1,0 +1,137 @@
+"""The simulator-backed sub-commands of ``companion`` (an entry-point plugin).
+
+This module is imported whenever the ``companion`` parser is built, including
+on a companion board: it must not import ``sitl_mock`` at module level, only
+inside the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import shlex
+import sys
+from importlib.util import find_spec
+from pathlib import Path
+from typing import Any
+
+from companion.perception.cli import WEIGHTS_DIR
+
+
+def default_worlds() -> list[Path]:
+    """The checked-in worlds (``sitl_mock/worlds/{baxall,singapore}``), found without
+    importing the simulator."""
+    spec = find_spec("sitl_mock")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("sitl_mock is not installed")
+    root = Path(next(iter(spec.submodule_search_locations))) / "worlds"
+    return [root / "baxall", root / "singapore"]
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        north, east = (float(x) for x in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NORTH,EAST in metres") from exc
+    return north, east
+
+
+def add_commands(sub: Any, groups: dict[str, Any]) -> None:
+    """Register ``demo``, ``plan``, ``train gate`` and ``eval gate``."""
+    demo = sub.add_parser("demo", help="fly a mission against the bundled mock vehicle")
+    demo.add_argument("--mission", type=Path, default=None, help="mission YAML")
+    demo.add_argument("--flavour", choices=["px4", "ardupilot"], default="px4")
+    demo.set_defaults(handler=_demo)
+
+    plan = sub.add_parser("plan", help="fly a planner over a site map (no camera, no sockets)")
+    plan.add_argument("--world", type=Path, required=True)
+    plan.add_argument("--start", type=_point, required=True, metavar="NORTH,EAST")
+    plan.add_argument("--goal", type=_point, required=True, metavar="NORTH,EAST")
+    plan.add_argument(
+        "--planner", choices=["dwa", "semantic-dwa", "hierarchical"], default="hierarchical"
+    )
+    plan.add_argument("--cost-profile", default="default")
+    plan.add_argument("--out", type=Path, required=True)
+    plan.add_argument("--max-time-s", type=float, default=400.0)
+    plan.set_defaults(handler=_plan)
+
+    gate = groups["train"].add_parser("gate", help="train the keyframe gate on flights over worlds")
+    gate.add_argument(
+        "--world", type=Path, action="append", default=None, help="world folder; repeatable"
+    )
+    gate.add_argument("--out", type=Path, default=WEIGHTS_DIR / "gate.json")
+    gate.add_argument("--flights-per-world", type=int, default=48)
+    gate.add_argument("--frames-per-flight", type=int, default=40)
+    gate.add_argument("--seed", type=int, default=0)
+    gate.set_defaults(handler=_train_gate)
+
+    egate = groups["eval"].add_parser(
+        "gate", help="accuracy and TPR of the gate on held-out flights"
+    )
+    egate.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "gate.json")
+    egate.add_argument("--world", type=Path, action="append", default=None)
+    egate.set_defaults(handler=_eval_gate)
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from simtools.offline import run_plan
+
+    flight = run_plan(
+        args.world,
+        args.start,
+        args.goal,
+        args.planner,
+        args.cost_profile,
+        args.out,
+        args.max_time_s,
+    )
+    print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'plan.png'}")
+    print(
+        f"flight_m={flight.flight_m:.1f} unreliable_m={flight.unreliable_m:.1f} "
+        f"reached={str(flight.reached).lower()}"
+    )
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from simtools.demo import DEFAULT_MISSION, run_demo
+
+    result = asyncio.run(run_demo(args.mission or DEFAULT_MISSION, args.flavour))
+    print(
+        f"flight_m={result.flight_m:.1f} duration_s={result.duration_s:.1f} "
+        f"final_error_m={result.final_error_m:.2f} reached={str(result.reached).lower()}"
+    )
+    return 0 if result.reached else 1
+
+
+def _train_gate(args: argparse.Namespace) -> int:
+    from simtools.gate_train import GateDataConfig
+    from simtools.gate_train import run as train_gate
+
+    worlds = args.world or default_worlds()
+    data = GateDataConfig(args.flights_per_world, args.frames_per_flight, seed=args.seed)
+    command = "companion " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    train_gate(worlds, args.out, data, command=command)
+    return 0
+
+
+def _eval_gate(args: argparse.Namespace) -> int:
+    from companion.perception.gate import GateWeights
+    from simtools.gate_train import GateDataConfig, evaluate, gate_latency_ms
+
+    weights = GateWeights.load(args.weights)
+    worlds = args.world or default_worlds()
+    raw = json.loads(args.weights.read_text()).get("meta", {}).get("data_config", {})
+    data = GateDataConfig(
+        flights_per_world=int(raw.get("flights_per_world", 48)),
+        frames_per_flight=int(raw.get("frames_per_flight", 40)),
+        seed=int(raw.get("seed", 0)),
+    )
+    result = evaluate(weights, worlds, data)
+    print(
+        f"{result.frames} held-out frames (yes share {result.yes_share:.2f}): "
+        f"TNR={result.true_negative_rate:.3f} latency_ms={gate_latency_ms(weights):.4f}"
+    )
+    print(f"accuracy={result.accuracy:.3f} TPR={result.true_positive_rate:.3f}")
+    return 0
