@@ -215,6 +215,15 @@ def parse_mission(text: str) -> Mission:
     return Mission.from_dict(data)
 
 
-def load_mission(path: Path) -> Mission:
-    """Read and validate a mission file."""
-    return parse_mission(path.read_text())
+def load_mission(path: Path | str) -> Mission:
+    """Read and validate a mission file (a path, or a string naming one).
+
+    Raises:
+        MissionError: field ``file`` when it cannot be read, else the field at fault.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError("file", f"{path}: cannot be read ({exc.__class__.__name__})") from exc
+    return parse_mission(text)

@@ -16,7 +16,7 @@ import json
 import shutil
 from pathlib import Path
 
-from companion.perception.segmenter import export_onnx
+from companion.perception.weights import export_onnx
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "companion" / "data" / "weights"
 

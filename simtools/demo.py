@@ -68,8 +68,9 @@ async def fly_mission(link: VehicleLink, mission: Mission, rate_hz: float = 10.0
         return bool(-pv.position.down_m > mission.altitude_m - 0.5)
 
     await _wait(at_altitude, 60.0, "takeoff altitude")
+    # MAVSDK's own order: one setpoint, then start (PX4 needs a setpoint newer
+    # than COM_OF_LOSS_T; MAVSDK keeps re-sending it at 20 Hz).
     await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-    await asyncio.sleep(1.2)  # PX4 wants a setpoint stream before OFFBOARD
     await link.call("start offboard", offboard.start())
     link.offboard_started = True
 
@@ -118,6 +119,10 @@ async def run_demo(mission_path: Path, flavour: str) -> DemoResult:
     async with mock_vehicle(flavour, tcp_links=0) as mock:
         url = mock.endpoints[0].mavsdk_url
         print(f"mock {flavour} vehicle up; companion connecting on {url}", flush=True)
-        async with VehicleLink(LinkConfig(url)) as link:
-            result = await fly_mission(link, mission)
+        async with VehicleLink(LinkConfig(url)) as link, asyncio.TaskGroup() as tg:
+            streams = tg.create_task(link.keep_streams(), name="keep-streams")
+            try:
+                result = await fly_mission(link, mission)
+            finally:
+                streams.cancel()
     return result

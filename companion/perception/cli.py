@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     if args.command == "eval" and args.what == "segmentation":
         return _eval_segmentation(args)
     if args.command == "export" and args.what == "onnx":
-        from companion.perception.segmenter import export_onnx
+        from companion.perception.weights import export_onnx
 
         out = args.out or args.weights.with_suffix(".onnx")
         info = export_onnx(args.weights, out)

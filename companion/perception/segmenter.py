@@ -1,17 +1,21 @@
 """Frame -> class-index mask, with torch or ONNX Runtime.
 
 A weights file (``.pt``) holds ``arch``, ``num_classes``, ``input_hw`` and the
-state dict; ONNX models are exported from one (:func:`export_onnx`) at the model's
+state dict; ONNX models are exported from one
+(:func:`companion.perception.weights.export_onnx`) at the model's
 input size (frames are resized to it anyway, and PSPNet's adaptive pooling does not
 export with dynamic sizes), with the same metadata in the ONNX file's metadata_props.
 Frames of any size are resized to the model's input size, segmented, and the
 mask is brought back to the frame's size (nearest).
+
+The ONNX back end is what runs on a companion board, and this module imports
+torch only when the torch back end is asked for: ``from
+companion.perception.segmenter import Segmenter`` leaves torch unloaded.
 """
 
 from __future__ import annotations
 
 import json
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -19,11 +23,9 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 import numpy.typing as npt
-import torch
 
 from companion.errors import ConfigError, ModelError
 from companion.perception.data import normalise
-from companion.perception.models import build
 
 Backend = Literal["torch", "onnx"]
 
@@ -36,49 +38,6 @@ class ModelInfo:
     arch: str
     num_classes: int
     input_hw: tuple[int, int]
-
-
-def load_weights(path: Path) -> tuple[ModelInfo, torch.nn.Module]:
-    """The network in eval mode and its metadata; ModelError names what is wrong."""
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelError(str(path), "no such file") from None
-    except Exception as exc:  # torch raises many kinds for a corrupt file
-        raise ModelError(str(path), f"not a weights file ({exc.__class__.__name__})") from exc
-    try:
-        hw = saved["input_hw"]
-        info = ModelInfo(str(saved["arch"]), int(saved["num_classes"]), (int(hw[0]), int(hw[1])))
-        model = build(info.arch, info.num_classes)
-        model.load_state_dict(saved["state_dict"])
-    except (KeyError, RuntimeError, TypeError) as exc:
-        raise ModelError(str(path), f"does not match its architecture: {exc}") from exc
-    return info, model.eval()
-
-
-def export_onnx(weights: Path, out: Path, opset: int = 17) -> ModelInfo:
-    """Write an ONNX model at the weights' input size, with their metadata."""
-    import onnx
-
-    info, model = load_weights(weights)
-    example = torch.zeros(1, 3, *info.input_hw)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
-        torch.onnx.export(
-            model,
-            (example,),
-            str(out),
-            input_names=["image"],
-            output_names=["logits"],
-            dynamic_axes={"image": {0: "n"}, "logits": {0: "n"}},
-            opset_version=opset,
-            dynamo=False,
-        )
-    proto = onnx.load(str(out))
-    entry = proto.metadata_props.add()
-    entry.key, entry.value = "companion", json.dumps(info.__dict__)
-    onnx.save(proto, str(out))
-    return info
 
 
 class Segmenter:
@@ -100,8 +59,12 @@ class Segmenter:
         self.backend = backend
         self.threads = threads
         self._session: Any = None
-        self._model: torch.nn.Module | None = None
+        self._model: Any = None  # a torch.nn.Module with the torch back end
         if backend == "torch":
+            import torch
+
+            from companion.perception.weights import load_weights
+
             torch.set_num_threads(threads)
             self.info, self._model = load_weights(model)
         else:
@@ -134,7 +97,8 @@ class Segmenter:
         """(N, 3, H, W) normalised RGB -> (N, C, H, W) logits."""
         if self._session is not None:
             return np.asarray(self._session.run(None, {"image": x})[0], np.float32)
-        assert self._model is not None
+        import torch
+
         with torch.inference_mode():
             out = self._model(torch.from_numpy(x))
         return np.asarray(out.numpy(), np.float32)

@@ -52,3 +52,13 @@ def test_cli_reports_bad_files(tmp_path, capsys):
     good.write_text("name: y\ngoal: [3, 4]\n")
     assert mission_main(["validate", str(good)]) == 0
     assert "5 m of legs" in capsys.readouterr().out
+
+
+def test_load_mission_takes_a_string_path_and_names_an_unreadable_file(tmp_path: Path) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text("name: m\naltitude_m: 10\ncruise_m_s: 3\ngoal: [5, 5]\n")
+    assert load_mission(str(path)).name == "m"
+    with pytest.raises(MissionError) as err:
+        load_mission(str(tmp_path / "missing.yaml"))
+    assert err.value.field == "file"
+    assert "missing.yaml" in err.value.reason

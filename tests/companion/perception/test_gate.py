@@ -11,12 +11,12 @@ from companion.core.camera_model import CameraModel, Pose
 from companion.perception.gate import (
     GateConfig,
     GateWeights,
-    KeyframeGate,
     LabelRule,
     gate_features,
     keyframe_label,
     pooled_patches,
 )
+from companion.perception.gate_torch import KeyframeGate
 from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
 from companion.planning.costs import get_profile
 

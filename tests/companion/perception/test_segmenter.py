@@ -11,7 +11,8 @@ import torch
 from companion.core.taxonomy import NUM_CLASSES
 from companion.errors import ConfigError, ModelError
 from companion.perception.models import REGISTRY, build
-from companion.perception.segmenter import ONNX_TOLERANCE, Segmenter, export_onnx
+from companion.perception.segmenter import ONNX_TOLERANCE, Segmenter
+from companion.perception.weights import export_onnx
 
 
 def save_untrained(arch: str, path: Path, input_hw: tuple[int, int]) -> Path:

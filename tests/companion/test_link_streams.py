@@ -1,0 +1,81 @@
+"""The link asks for the telemetry it needs, and names a stream that never comes.
+
+A real ArduCopter streams nothing but HEARTBEAT, STATUSTEXT, PARAM_VALUE and
+TIMESYNC until a client asks; the ArduPilot-flavoured mock does the same, so
+these tests fail if the companion stops asking.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import subprocess
+import sys
+from dataclasses import replace
+from typing import Any
+
+import pytest
+
+from companion import LinkError
+from companion.link import STREAMS, LinkConfig, VehicleLink
+from sitl_mock import FaultPlan, LinkSpec, VehicleConfig, mock_vehicle
+
+pytestmark = [pytest.mark.integration]
+
+_MSG_LOCAL_POSITION_NED = 32
+_NUMBER = r"-?\d+(\.\d+)?(e-?\d+)?"
+
+
+def _fast_config(**overrides: Any) -> VehicleConfig:
+    # Readiness shortened so that the test does not wait out a real EKF's 30-40 s.
+    base = VehicleConfig(links=(LinkSpec("tcpin", "127.0.0.1", 0),), estimator_ready_s=1.0)
+    return replace(base, **overrides)
+
+
+@pytest.mark.slow
+async def test_link_check_shows_position_attitude_and_battery_of_a_silent_ardupilot() -> None:
+    async with mock_vehicle("ardupilot", tcp_links=0, config=_fast_config()) as mock:
+        url = mock.endpoints[0].mavsdk_url
+        done = await asyncio.to_thread(
+            subprocess.run,
+            [sys.executable, "-m", "companion", "link-check", "--url", url, "--timeout-s", "15"],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    # One line for the user and nothing of MAVSDK's own log on stdout.
+    assert len(lines) == 1, done.stdout
+    line = lines[0]
+    assert "autopilot=ARDUPILOT" in line.upper() or "ardupilot" in line.lower(), line
+    assert re.search(rf"ned=\({_NUMBER}, {_NUMBER}, {_NUMBER}\)", line), line
+    assert re.search(rf"yaw_deg={_NUMBER}", line), line
+    assert re.search(rf"battery_pct={_NUMBER}", line), line
+    assert "health_ok=True" in line, line
+    # MAVSDK's native log (e.g. "[12:00:00|Debug] ...") goes through Python
+    # logging at WARNING: no debug or info line reaches the terminal.
+    assert not re.search(r"\|\s*(Debug|Info)\s*\]", done.stdout + done.stderr), done.stderr
+
+
+@pytest.mark.slow
+async def test_a_stream_that_never_arrives_is_named() -> None:
+    silenced = _fast_config(faults=FaultPlan(silenced_messages=(_MSG_LOCAL_POSITION_NED,)))
+    async with mock_vehicle("px4", tcp_links=0, config=silenced) as mock:
+        url = mock.endpoints[0].mavsdk_url
+        with pytest.raises(LinkError) as info:
+            async with VehicleLink(LinkConfig(url, stream_timeout_s=3.0)):
+                pass
+    reason = info.value.reason
+    assert "LOCAL_POSITION_NED" in reason, reason
+    # Only the silenced stream is named: every other one arrived.
+    named = [s.message for s in STREAMS if s.message in reason]
+    assert named == ["LOCAL_POSITION_NED"], reason
+
+
+def test_stream_timeout_is_validated() -> None:
+    from companion import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        LinkConfig("udpin://0.0.0.0:14540", stream_timeout_s=0.0)
+    assert info.value.field == "link.stream_timeout_s"
