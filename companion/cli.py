@@ -15,6 +15,7 @@ import asyncio
 import sys
 from collections.abc import Sequence
 from importlib.metadata import entry_points
+from pathlib import Path
 
 from companion.errors import CompanionError
 from companion.link import LinkConfig, VehicleLink, configure_logging
@@ -39,6 +40,43 @@ def _link_check_command(args: argparse.Namespace) -> int:
     return asyncio.run(_link_check(args.url, args.timeout_s))
 
 
+async def _run_mission(args: argparse.Namespace) -> int:
+    import signal
+
+    from companion.runtime.app import RunOptions, run, validate_inputs
+    from companion.runtime.config import AppConfig
+    from mission.model import MissionError, load_mission
+
+    try:
+        mission = load_mission(args.mission)
+    except MissionError as exc:
+        print(f"companion: mission {args.mission}: {exc}", file=sys.stderr)
+        return 2
+    config = AppConfig.load(args.config) if args.config else AppConfig()
+    options = RunOptions(args.connect, args.camera, mission, config, args.world, args.log)
+    validate_inputs(options)
+    loop = asyncio.get_running_loop()
+    shutdown: asyncio.Future[None] = loop.create_future()
+
+    def stop() -> None:
+        if not shutdown.done():
+            shutdown.set_result(None)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop)
+    try:
+        result = await run(options, shutdown)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    print(result.line(), flush=True)
+    return 0 if result.mission_state == "done" else 1
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    return asyncio.run(_run_mission(args))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="companion", description="The companion-computer application (see the README)."
@@ -49,6 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--url", required=True, help="MAVSDK URL, e.g. udpin://0.0.0.0:14540")
     check.add_argument("--timeout-s", type=float, default=10.0)
     check.set_defaults(handler=_link_check_command)
+    run = sub.add_parser(
+        "run", help="fly a mission: camera, gate, segmentation, cost map, planner, setpoints"
+    )
+    run.add_argument("--connect", required=True, help="MAVSDK URL, e.g. udpin://0.0.0.0:14540")
+    run.add_argument(
+        "--camera",
+        required=True,
+        help="what OpenCV opens (device index, file, RTSP) or an MJPEG URL",
+    )
+    run.add_argument("--mission", type=Path, required=True, help="mission YAML")
+    run.add_argument("--config", type=Path, default=None, help="application settings YAML")
+    run.add_argument("--world", type=Path, default=None, help="site map used as the prior")
+    run.add_argument("--log", type=Path, default=None, help="flight log (MCAP)")
+    run.set_defaults(handler=_run_command)
     groups = perception_cli.add_parsers(sub)
     for plugin in entry_points(group=PLUGIN_GROUP):
         plugin.load()(sub, groups)

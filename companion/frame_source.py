@@ -1,10 +1,17 @@
-"""A network camera as an async resource: MJPEG over HTTP, newest frame wins.
+"""Camera frame sources as async resources; the newest frame always wins.
 
-``MjpegCamera`` reads ``multipart/x-mixed-replace`` streams such as the mock's
-``/stream.mjpg`` or an IP camera's, decodes JPEG in a worker thread, and keeps
-only the newest frame: a slow consumer never works on stale images. Part
-headers ``X-Frame-Index``, ``X-Capture-Time-S`` and ``X-Pose-World`` (the mock
-sends them) are passed through; a real camera's frames carry None there.
+* :class:`MjpegCamera` reads ``multipart/x-mixed-replace`` streams over HTTP
+  (the mock's ``/stream.mjpg``, an IP camera's), decodes JPEG in a worker
+  thread and passes the part headers ``X-Frame-Index`` and
+  ``X-Capture-Time-S`` (vehicle seconds since boot) through. The mock's
+  ``X-Pose-World`` header (its true pose) is deliberately never read: the
+  companion knows only the autopilot's estimate.
+* :class:`OpenCvCapture` opens whatever ``cv2.VideoCapture`` opens (a device
+  index, a file, an RTSP URL) and reads it in its own thread.
+
+:func:`open_frame_source` picks one from the source string. A slow consumer
+never works on stale images: only the newest frame is kept, and frames it
+never took are counted in ``frames_dropped``.
 """
 
 from __future__ import annotations
@@ -12,17 +19,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
+import threading
 import time
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Any
 from urllib.parse import urlsplit
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
-from companion.core.camera_model import Pose
 from companion.errors import LinkError
 
 log = logging.getLogger(__name__)
@@ -36,25 +43,15 @@ class Frame:
         bgr: (H, W, 3) uint8.
         received_s: ``time.monotonic()`` when it arrived.
         index: the sender's frame counter; None if it sends none.
-        capture_time_s: the sender's capture time (the mock: vehicle seconds since boot).
-        pose_world: the true pose the mock rendered it from; None from a real camera.
+        capture_time_s: the sender's capture time in vehicle seconds since boot
+            (the mock sends it); None when the camera sends none: the receiver
+            then maps ``received_s`` through the autopilot's clock offset.
     """
 
     bgr: npt.NDArray[np.uint8]
     received_s: float
     index: int | None = None
     capture_time_s: float | None = None
-    pose_world: Pose | None = None
-
-
-def _pose(text: str | None) -> Pose | None:
-    if not text:
-        return None
-    try:
-        n, e, d, roll, pitch, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        return None
-    return Pose(n, e, d, math.radians(roll), math.radians(pitch), math.radians(yaw))
 
 
 class MjpegCamera:
@@ -154,7 +151,6 @@ class MjpegCamera:
                     time.monotonic(),
                     int(index) if index else None,
                     float(capture) if capture else None,
-                    _pose(headers.get("x-pose-world")),
                 )
                 self.frames_received += 1
                 self._fresh.set()
@@ -186,3 +182,96 @@ def _boundary(head: bytes) -> bytes | None:
         if key == "boundary" and value:
             return value.strip('"').removeprefix("--").encode()
     return None
+
+
+class OpenCvCapture:
+    """``cv2.VideoCapture(source)`` read in its own thread; newest frame wins.
+
+    ``source``: a device index (``"0"``), a file path, or a URL OpenCV opens
+    (RTSP, HTTP). Frames carry no capture time (``capture_time_s`` None).
+    """
+
+    def __init__(
+        self, source: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
+    ) -> None:
+        self.url = source
+        self.connect_timeout_s = connect_timeout_s
+        self.frame_timeout_s = frame_timeout_s
+        self._capture: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._latest: Frame | None = None
+        self._fresh = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._failure: str | None = None
+        self.frames_received = 0
+        self.frames_dropped = 0
+
+    async def __aenter__(self) -> OpenCvCapture:
+        self._loop = asyncio.get_running_loop()
+        target: int | str = int(self.url) if self.url.isdigit() else self.url
+        try:
+            async with asyncio.timeout(self.connect_timeout_s):
+                self._capture = await asyncio.to_thread(lambda: cv2.VideoCapture(target))
+        except TimeoutError as exc:
+            raise LinkError(self.url, "cannot open the camera: no answer in time") from exc
+        if not self._capture.isOpened():
+            raise LinkError(self.url, "cannot open the camera (OpenCV could not open it)")
+        self._thread = threading.Thread(target=self._read, name=f"camera {self.url}", daemon=True)
+        self._thread.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join, 5.0)
+        if self._capture is not None:
+            self._capture.release()
+
+    def _read(self) -> None:
+        assert self._loop is not None
+        while not self._stop.is_set():
+            ok, image = self._capture.read()
+            if not ok or image is None:
+                self._failure = "the source returned no frame (end of file or device lost)"
+                log.warning("%s: %s", self.url, self._failure)
+                return
+            frame = Frame(np.asarray(image, np.uint8), time.monotonic(), self.frames_received)
+            self._loop.call_soon_threadsafe(self._deliver, frame)
+
+    def _deliver(self, frame: Frame) -> None:
+        if self._fresh.is_set():
+            self.frames_dropped += 1
+        self._latest = frame
+        self.frames_received += 1
+        self._fresh.set()
+
+    async def next_frame(self) -> Frame:
+        """The newest frame not returned before; LinkError if none comes in time."""
+        try:
+            async with asyncio.timeout(self.frame_timeout_s):
+                await self._fresh.wait()
+        except TimeoutError:
+            reason = self._failure or "no frame in time"
+            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
+        self._fresh.clear()
+        assert self._latest is not None
+        return self._latest
+
+
+FrameSource = MjpegCamera | OpenCvCapture
+
+
+def open_frame_source(
+    source: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
+) -> FrameSource:
+    """The reader for ``source``: MJPEG over HTTP keeps the part headers (capture
+    time); anything else goes to OpenCV."""
+    if source.startswith("http://") and "mjpg" in source.lower():
+        return MjpegCamera(source, connect_timeout_s, frame_timeout_s)
+    return OpenCvCapture(source, connect_timeout_s, frame_timeout_s)

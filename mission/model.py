@@ -16,6 +16,7 @@ A mission is a YAML document::
     no_fly:                      # optional list of polygons
       - [[40, 10], [40, 30], [60, 30], [60, 10]]
     goal_tolerance_m: 2.0
+    end_action: land             # land | rtl | hold, once the goal is reached
 
 Positions are metres north and east of the vehicle's home (the EKF origin),
 the frame the companion flies in.
@@ -31,6 +32,7 @@ from typing import Any
 import yaml
 
 PLANNERS = ("dwa", "semantic-dwa", "hierarchical")
+END_ACTIONS = ("land", "rtl", "hold")
 
 
 class MissionError(ValueError):
@@ -127,12 +129,15 @@ class Mission:
     geofence: Geofence | None = None
     no_fly: tuple[tuple[PointNE, ...], ...] = field(default_factory=tuple)
     goal_tolerance_m: float = 2.0
+    end_action: str = "land"
 
     def __post_init__(self) -> None:
         if not self.name or len(self.name) > 64:
             raise MissionError("name", "must be 1 to 64 characters")
         if self.planner not in PLANNERS:
             raise MissionError("planner", f"must be one of {', '.join(PLANNERS)}")
+        if self.end_action not in END_ACTIONS:
+            raise MissionError("end_action", f"must be one of {', '.join(END_ACTIONS)}")
         _number(self.altitude_m, "altitude_m", minimum=2.0, maximum=120.0)
         _number(self.cruise_m_s, "cruise_m_s", minimum=0.2, maximum=15.0)
         _number(self.goal_tolerance_m, "goal_tolerance_m", minimum=0.2, maximum=50.0)
@@ -170,6 +175,7 @@ class Mission:
             "geofence",
             "no_fly",
             "goal_tolerance_m",
+            "end_action",
         }
         unknown = set(data) - known
         if unknown:
@@ -203,6 +209,7 @@ class Mission:
             geofence=fence,
             no_fly=tuple(_polygon(z, f"no_fly[{i}]") for i, z in enumerate(no_fly)),
             goal_tolerance_m=_number(data.get("goal_tolerance_m", 2.0), "goal_tolerance_m"),
+            end_action=str(data.get("end_action", "land")),
         )
 
 

@@ -42,6 +42,12 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     demo = sub.add_parser("demo", help="fly a mission against the bundled mock vehicle")
     demo.add_argument("--mission", type=Path, default=None, help="mission YAML")
     demo.add_argument("--flavour", choices=["px4", "ardupilot"], default="px4")
+    demo.add_argument(
+        "--out", type=Path, default=Path("runs/demo"), help="flight log, truth log, report"
+    )
+    demo.add_argument(
+        "--prior", action="store_true", help="give the companion the site map as its prior"
+    )
     demo.set_defaults(handler=_demo)
 
     plan = sub.add_parser("plan", help="fly a planner over a site map (no camera, no sockets)")
@@ -54,6 +60,22 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     plan.add_argument("--cost-profile", default="default")
     plan.add_argument("--out", type=Path, required=True)
     plan.add_argument("--max-time-s", type=float, default=400.0)
+    plan.add_argument(
+        "--altitude-m",
+        type=float,
+        default=20.0,
+        help="flight altitude above ground; taller structures (less a margin) are obstacles",
+    )
+    plan.add_argument(
+        "--mission", type=Path, default=None, help="mission YAML: its geofence and no-fly zones"
+    )
+    plan.add_argument(
+        "--home",
+        type=_point,
+        default=None,
+        metavar="NORTH,EAST",
+        help="world metres of the mission's home (default: the start)",
+    )
     plan.set_defaults(handler=_plan)
 
     gate = groups["train"].add_parser("gate", help="train the keyframe gate on flights over worlds")
@@ -75,9 +97,11 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
+    from mission.model import load_mission
     from simtools.offline import run_plan
 
-    flight = run_plan(
+    mission = load_mission(args.mission) if args.mission is not None else None
+    report = run_plan(
         args.world,
         args.start,
         args.goal,
@@ -85,8 +109,26 @@ def _plan(args: argparse.Namespace) -> int:
         args.cost_profile,
         args.out,
         args.max_time_s,
+        args.altitude_m,
+        mission,
+        args.home,
     )
+    flight, bound, dwa = report.flight, report.bound, report.dwa
     print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'plan.png'}")
+    print(
+        f"straight_m={report.straight_m:.1f} recoveries={flight.recoveries} "
+        f"recovery_s={flight.recovery_s:.1f} longest_hover_s={flight.longest_hover_s:.1f}"
+    )
+    print(
+        f"bound: flight_m={bound.flight_m:.1f} unreliable_m={bound.unreliable_m:.1f} "
+        f"(minimum-cost path over the true labels, 8-connected, k={bound.k:g})"
+    )
+    print(
+        f"dwa: flight_m={dwa.flight_m:.1f} unreliable_m={dwa.unreliable_m:.1f} "
+        f"reached={str(dwa.reached).lower()} "
+        + ("(this flight)" if args.planner == "dwa" else "(flown in this run, same start/goal)")
+    )
+    print(f"avoided={report.avoided:.2f} ((dwa - this) / (dwa - bound), unreliable metres)")
     print(
         f"flight_m={flight.flight_m:.1f} unreliable_m={flight.unreliable_m:.1f} "
         f"reached={str(flight.reached).lower()}"
@@ -97,11 +139,12 @@ def _plan(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from simtools.demo import DEFAULT_MISSION, run_demo
 
-    result = asyncio.run(run_demo(args.mission or DEFAULT_MISSION, args.flavour))
-    print(
-        f"flight_m={result.flight_m:.1f} duration_s={result.duration_s:.1f} "
-        f"final_error_m={result.final_error_m:.2f} reached={str(result.reached).lower()}"
+    result = asyncio.run(
+        run_demo(args.mission or DEFAULT_MISSION, args.flavour, args.out, prior=args.prior)
     )
+    print(f"wrote {result.flight_log}, {result.truth_log} and the report in {args.out}")
+    print(result.run.line())
+    print(result.line(), flush=True)
     return 0 if result.reached else 1
 
 

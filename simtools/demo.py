@@ -1,128 +1,229 @@
-"""``companion demo``: fly a mission against the bundled mock vehicle, end to end.
+"""``companion demo``: the whole pipeline flown against the mock vehicle.
 
-Starts the mock autopilot on free local ports, connects to it over MAVLink with
-MAVSDK exactly as on a real vehicle, takes off, enters offboard, steers to each
-target of the mission with velocity setpoints, and lands. Every step runs under
-a deadline; any failure leaves the link through its failsafe path.
+Starts the mock autopilot as its own process (as a real one would be) over
+the Baxall world with its downward camera served over HTTP, on free local
+ports; then runs exactly the code of ``companion run`` against it: MAVSDK
+over UDP, the MJPEG camera, the keyframe gate, segmentation with ONNX
+Runtime, the cost map, the mission's planner, velocity setpoints in OFFBOARD
+(PX4) or GUIDED (ArduPilot). The unreliable distance is scored afterwards
+from the mock's truth log against the world's true labels, which the
+companion never sees.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
-import math
+import os
+import signal
+import socket
+import sys
 import time
-from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from companion.errors import VehicleRefused
-from companion.guidance import GuidanceConfig, velocity_to_target
-from companion.link import LinkConfig, VehicleLink
+import numpy as np
+
+from companion.core.sitemap import World, load_world
+from companion.runtime.app import RunOptions, RunResult, run
+from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from mission.model import Mission, load_mission
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MISSION = (
-    Path(__file__).resolve().parent.parent / "mission" / "examples" / "demo-square.yaml"
-)
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_MISSION = ROOT / "mission" / "examples" / "baxall-crossing.yaml"
+DEFAULT_WORLD = ROOT / "sitl_mock" / "worlds" / "baxall"
+DEFAULT_WORLD_HOME_NE_M = (10.0, 10.0)
 
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What the demo flew. Distances in metres, time in seconds."""
+    """What the demo flew. Distances in metres."""
 
+    run: RunResult
     reached: bool
     flight_m: float
-    duration_s: float
-    final_error_m: float
+    unreliable_m: float
+    truth_log: Path
+    flight_log: Path
+
+    def line(self) -> str:
+        return (
+            f"reached={str(self.reached).lower()} flight_m={self.flight_m:.1f} "
+            f"unreliable_m={self.unreliable_m:.1f} "
+            f"keyframes={self.run.keyframes}/{self.run.frames}"
+        )
 
 
-async def _wait(ok: Callable[[], Awaitable[bool]], timeout_s: float, what: str) -> None:
-    try:
-        async with asyncio.timeout(timeout_s):
-            # MAVSDK's latest-value getters are polled: its subscriptions would
-            # queue every update unboundedly on a foreign thread.
-            while not await ok():  # noqa: ASYNC110
-                await asyncio.sleep(0.1)
-    except TimeoutError as exc:
-        raise VehicleRefused(what, f"not reached within {timeout_s} s") from exc
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
 
 
-async def fly_mission(link: VehicleLink, mission: Mission, rate_hz: float = 10.0) -> DemoResult:
-    """Take off, fly ``mission``'s targets in offboard, land. Returns what was flown."""
-    from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
+def truth_distances(
+    truth_csv: Path, world: World, world_home_ne_m: tuple[float, float]
+) -> tuple[float, float]:
+    """(flight m, unreliable m) of the true track while armed and airborne (> 1 m up).
 
-    tel, action, offboard = link.telemetry, link.action, link.offboard
+    A segment counts as unreliable when its end point lies on the world's
+    unreliable ground (its classes plus the GPS shadow), by the world's own labels.
+    """
+    import csv
 
-    async def healthy() -> bool:
-        return bool(await tel.health_all_ok())
-
-    await _wait(healthy, 30.0, "health OK")
-    await link.call("set takeoff altitude", action.set_takeoff_altitude(mission.altitude_m))
-    await link.call("arm", action.arm())
-    await link.call("takeoff", action.takeoff())
-
-    async def at_altitude() -> bool:
-        pv = await tel.position_velocity_ned()
-        return bool(-pv.position.down_m > mission.altitude_m - 0.5)
-
-    await _wait(at_altitude, 60.0, "takeoff altitude")
-    # MAVSDK's own order: one setpoint, then start (PX4 needs a setpoint newer
-    # than COM_OF_LOSS_T; MAVSDK keeps re-sending it at 20 Hz).
-    await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-    await link.call("start offboard", offboard.start())
-    link.offboard_started = True
-
-    cfg = GuidanceConfig(cruise_m_s=mission.cruise_m_s, altitude_m=mission.altitude_m)
-    t0 = time.monotonic()
-    flight_m = 0.0
-    last: tuple[float, float] | None = None
-    error_m = math.inf
-    period = 1.0 / rate_hz
-    loop = asyncio.get_running_loop()
-    for target in mission.targets:
-        deadline = loop.time() + 600.0
-        while loop.time() < deadline:
-            tick = loop.time()
-            pv = await tel.position_velocity_ned()
-            here = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
-            if last is not None:
-                flight_m += math.hypot(here[0] - last[0], here[1] - last[1])
-            last = (here[0], here[1])
-            error_m = math.hypot(target.north_m - here[0], target.east_m - here[1])
-            if error_m < mission.goal_tolerance_m:
-                break
-            cmd = velocity_to_target(here, (target.north_m, target.east_m), cfg)
-            await offboard.set_velocity_ned(VelocityNedYaw(*cmd))
-            await asyncio.sleep(max(0.0, period - (loop.time() - tick)))
-        else:
-            break
-    reached = error_m < mission.goal_tolerance_m
-    await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-    await link.call("stop offboard", offboard.stop())
-    link.offboard_started = False
-    await link.call("land", action.land())
-
-    async def disarmed() -> bool:
-        return not await tel.armed()
-
-    await _wait(disarmed, 120.0, "landing")
-    return DemoResult(reached, flight_m, time.monotonic() - t0, error_m)
+    with truth_csv.open(newline="") as f:
+        rows = [
+            r for r in csv.DictReader(f) if r["armed"] == "1" and -float(r["true_down_m"]) > 1.0
+        ]
+    if len(rows) < 2:
+        return 0.0, 0.0
+    ne = np.array([[float(r["true_north_m"]), float(r["true_east_m"])] for r in rows])
+    wn = ne[:, 0] + world_home_ne_m[0]
+    we = ne[:, 1] + world_home_ne_m[1]
+    mask = world.unreliable_mask()
+    h, w = mask.shape
+    row = np.clip(np.floor((world.size_north_m - wn) / world.metres_per_pixel), 0, h - 1)
+    col = np.clip(np.floor(we / world.metres_per_pixel), 0, w - 1)
+    bad = mask[row.astype(np.intp), col.astype(np.intp)]
+    seg = np.hypot(np.diff(ne[:, 0]), np.diff(ne[:, 1]))
+    return float(seg.sum()), float(seg[bad[1:]].sum())
 
 
-async def run_demo(mission_path: Path, flavour: str) -> DemoResult:
-    """Start the mock vehicle, fly the mission against it, stop the mock."""
-    from sitl_mock import mock_vehicle
+@contextlib.asynccontextmanager
+async def mock_process(
+    flavour: str,
+    mavlink_port: int,
+    camera_port: int,
+    truth_log: Path,
+    world: Path,
+    world_home_ne_m: tuple[float, float],
+    extra: tuple[str, ...] = (),
+) -> AsyncIterator[asyncio.subprocess.Process]:
+    """``sitl-mock run`` in its own process (its log beside the truth log); stopped
+    with SIGINT on exit, which closes the truth log cleanly."""
+    cmd = [
+        "-m",
+        "sitl_mock",
+        "run",
+        "--flavour",
+        flavour,
+        "--link",
+        f"udpout:127.0.0.1:{mavlink_port}",
+        "--world",
+        str(world),
+        "--world-home",
+        f"{world_home_ne_m[0]},{world_home_ne_m[1]}",
+        "--camera-port",
+        str(camera_port),
+        "--truth-log",
+        str(truth_log),
+        *extra,
+    ]
+    mock_log = truth_log.with_name("mock.log")
+    with mock_log.open("wb") as stderr:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, *cmd, stdout=asyncio.subprocess.DEVNULL, stderr=stderr
+        )
+        try:
+            await _wait_for_port(camera_port, proc, mock_log, 20.0)
+            yield proc
+        finally:
+            if proc.returncode is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    async with asyncio.timeout(10.0):
+                        await proc.wait()
+                except TimeoutError:
+                    proc.kill()
+                    await proc.wait()
 
-    mission = load_mission(mission_path)
-    async with mock_vehicle(flavour, tcp_links=0) as mock:
-        url = mock.endpoints[0].mavsdk_url
-        print(f"mock {flavour} vehicle up; companion connecting on {url}", flush=True)
-        async with VehicleLink(LinkConfig(url)) as link, asyncio.TaskGroup() as tg:
-            streams = tg.create_task(link.keep_streams(), name="keep-streams")
-            try:
-                result = await fly_mission(link, mission)
-            finally:
-                streams.cancel()
-    return result
+
+async def _wait_for_port(
+    port: int, proc: asyncio.subprocess.Process, mock_log: Path, timeout_s: float
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.returncode is not None:
+            tail = (await asyncio.to_thread(mock_log.read_text, errors="replace"))[-2000:]
+            raise RuntimeError(f"sitl-mock exited with {proc.returncode}: {tail}")
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+        except OSError:
+            await asyncio.sleep(0.1)
+            continue
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
+        return
+    raise RuntimeError(f"sitl-mock camera port {port} not open within {timeout_s} s")
+
+
+def demo_config() -> AppConfig:
+    """The shipped network trained on renders of the default worlds (the mock's camera)."""
+    return replace(AppConfig(), segmentation_weights=WEIGHTS_DIR / "canh-sim.onnx")
+
+
+async def run_demo(
+    mission_path: Path,
+    flavour: str,
+    out_dir: Path,
+    world: Path = DEFAULT_WORLD,
+    world_home_ne_m: tuple[float, float] = DEFAULT_WORLD_HOME_NE_M,
+    prior: bool = False,
+    config: AppConfig | None = None,
+    mock_args: tuple[str, ...] = (),
+    mission: Mission | None = None,
+) -> DemoResult:
+    """Fly ``mission_path`` over ``world`` with the whole pipeline; write the logs
+    and the report into ``out_dir``."""
+    mission = mission or load_mission(mission_path)
+    await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
+    truth_log = out_dir / "truth.csv"
+    flight_log = out_dir / "flight.mcap"
+    mavlink_port, camera_port = free_port(), free_port(socket.SOCK_STREAM)
+    # The mock's readiness is shortened (a real ArduCopter takes 30-40 s): the
+    # demo is about the companion, not about waiting for an EKF.
+    ready = ("--estimator-ready-s", "2")
+    async with mock_process(
+        flavour,
+        mavlink_port,
+        camera_port,
+        truth_log,
+        world,
+        world_home_ne_m,
+        (*ready, *mock_args),
+    ):
+        print(
+            f"mock {flavour} vehicle over {world.name} (camera :{camera_port}); "
+            f"companion flying {mission.name} ({mission.planner})",
+            flush=True,
+        )
+        options = RunOptions(
+            f"udpin://127.0.0.1:{mavlink_port}",
+            f"http://127.0.0.1:{camera_port}/stream.mjpg",
+            mission,
+            config or demo_config(),
+            world if prior else None,
+            flight_log,
+        )
+        never: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        result = await run(options, never)
+    site = load_world(world)
+    flight_m, unreliable_m = truth_distances(truth_log, site, world_home_ne_m)
+    from companion.report import write_report
+    from companion.runtime.flightlog import read_log
+
+    records = list(read_log(flight_log))
+    write_report(records, out_dir, site, world_home_ne_m, title=f"companion demo: {mission.name}")
+    return DemoResult(result, result.reached, flight_m, unreliable_m, truth_log, flight_log)
+
+
+def default_out_dir() -> Path:
+    return Path(os.environ.get("COMPANION_DEMO_OUT", "runs/demo"))
+
+
+__all__ = ["DEFAULT_MISSION", "DemoResult", "run_demo", "truth_distances"]

@@ -4,39 +4,75 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
+from companion.core.grid import from_north_up
 from companion.core.sitemap import World, load_world
-from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, planning_map_from_cost
+from companion.planning.bound import DEFAULT_K, LowerBound, avoided_share, lower_bound
+from companion.planning.costmap import (
+    CostMapConfig,
+    PlanningMap,
+    height_obstacles,
+    planning_map_from_cost,
+    static_layer,
+)
 from companion.planning.costs import CostProfile, get_profile
 from companion.planning.planner import PlannerConfig
+from mission.model import Mission, PointNE
 from simtools.simulate import Flight, fly
 
+BoolGrid = npt.NDArray[np.bool_]
 
-def site_planning_map(world: World, profile: CostProfile, config: CostMapConfig) -> PlanningMap:
-    """The world's true labels as a planning map (row 0 south), with its GPS shadows."""
-    grid = GridSpec(0.0, 0.0, world.metres_per_pixel, *world.labels.shape)
+DEFAULT_ALTITUDE_M = 20.0
+"""The offline flights' altitude above ground, metres (as :func:`simtools.simulate.fly`)."""
+
+
+def site_planning_map(
+    world: World,
+    profile: CostProfile,
+    config: CostMapConfig,
+    altitude_m: float | None = DEFAULT_ALTITUDE_M,
+    static_obstacles: npt.NDArray[np.bool_] | None = None,
+) -> PlanningMap:
+    """The world's true labels as a planning map (row 0 south), with its GPS shadows.
+
+    Obstacles: the profile's obstacle classes, every structure that reaches within
+    ``config.obstacle_height_margin_m`` of ``altitude_m`` (metres above ground; None
+    skips the heights), and ``static_obstacles`` (no-fly zones and what lies outside
+    the geofence, grid order), all inflated by ``config.inflation_m``.
+
+    The shadow's reach is the site map's ``gps_shadow.radius_m``, not the profile's:
+    the site map describes this site, the profile only stands in where there is none.
+    Its sources are the site's tall buildings and the profile's shadow classes.
+    """
     labels = world.labels_grid()
     cost = profile.cost_of(labels).astype(np.float32)
     obstacles = np.isin(labels, sorted(profile.obstacle_classes))
-    tall = np.flipud(world.heights_m >= world.shadow_height_m)
-    shadow_profile = profile
-    if world.shadow_radius_m > 0 and tall.any():
-        shadow_profile = replace(
-            profile, shadow_radius_m=max(profile.shadow_radius_m, world.shadow_radius_m)
-        )
+    if altitude_m is not None:
+        obstacles |= height_obstacles(from_north_up(world.heights_m), altitude_m, config)
+    if static_obstacles is not None:
+        obstacles |= static_obstacles
+    tall = from_north_up(world.heights_m >= world.shadow_height_m)
     shadow = tall | np.isin(labels, sorted(profile.shadow_classes))
-    return planning_map_from_cost(grid, cost, obstacles, shadow, shadow_profile, config)
+    site_profile = replace(profile, shadow_radius_m=world.shadow_radius_m)
+    return planning_map_from_cost(world.grid, cost, obstacles, shadow, site_profile, config)
 
 
 def draw(
-    world: World, flight: Flight, start: tuple[float, float], goal: tuple[float, float], path: str
+    world: World,
+    flight: Flight,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    path: str,
+    bound_ne_m: npt.NDArray[np.float64] | None = None,
 ) -> None:
-    """Orthophoto with unreliable ground tinted red and the trajectory drawn on it."""
+    """Orthophoto with unreliable ground tinted red, the trajectory (cyan) and, if given,
+    the lower bound's path (white) drawn on it."""
     img = cv2.cvtColor(world.ortho, cv2.COLOR_RGB2BGR).astype(np.float32)
     bad = world.unreliable_mask()
     img[bad] = 0.55 * img[bad] + 0.45 * np.array([40, 40, 230], np.float32)
@@ -44,6 +80,10 @@ def draw(
     r, c, _ = world.pixel_of(flight.positions_ne_m[:, 0], flight.positions_ne_m[:, 1])
     pts = np.column_stack([c, r]).astype(np.int32)
     thick = max(1, round(0.6 / world.metres_per_pixel))
+    if bound_ne_m is not None:
+        br, bc, _ = world.pixel_of(bound_ne_m[:, 0], bound_ne_m[:, 1])
+        bpts = np.column_stack([bc, br]).astype(np.int32)
+        cv2.polylines(img, [bpts], False, (255, 255, 255), max(1, thick // 2), cv2.LINE_AA)
     cv2.polylines(img, [pts], False, (255, 255, 0), thick, cv2.LINE_AA)
     for (n, e), colour in ((start, (0, 255, 0)), (goal, (0, 0, 255))):
         rr, cc, _ = world.pixel_of(n, e)
@@ -51,24 +91,95 @@ def draw(
     cv2.imwrite(path, img)
 
 
-def run_plan(
-    world_dir: Path,
+def mission_obstacles(world: World, mission: Mission, home_ne_m: tuple[float, float]) -> BoolGrid:
+    """The mission's static layer on the world's grid (grid order): everything outside
+    its geofence and inside its no-fly polygons. Mission positions are metres from
+    home; ``home_ne_m`` is home in world metres."""
+
+    def world_frame(poly: tuple[PointNE, ...]) -> list[tuple[float, float]]:
+        return [(p.north_m + home_ne_m[0], p.east_m + home_ne_m[1]) for p in poly]
+
+    fence = None if mission.geofence is None else world_frame(mission.geofence.polygon)
+    return static_layer(world.grid, fence, tuple(world_frame(z) for z in mission.no_fly))
+
+
+@dataclass(frozen=True)
+class Site:
+    """A world made ready for offline flights: its planning map and its true unreliable
+    ground (grid order), by the world's own definition (classes and GPS shadow)."""
+
+    world: World
+    pmap: PlanningMap
+    unreliable: BoolGrid
+
+
+def prepare_site(
+    world: World,
+    profile_name: str,
+    altitude_m: float = DEFAULT_ALTITUDE_M,
+    static_obstacles: BoolGrid | None = None,
+    config: CostMapConfig | None = None,
+) -> Site:
+    """The planning map of ``world`` under a cost profile, and its unreliable mask."""
+    cfg = config or CostMapConfig()
+    pmap = site_planning_map(world, get_profile(profile_name), cfg, altitude_m, static_obstacles)
+    return Site(world, pmap, np.asarray(from_north_up(world.unreliable_mask()), bool))
+
+
+@dataclass(frozen=True)
+class PlanReport:
+    """One flight beside the lower bound and plain DWA for the same start and goal.
+
+    ``avoided`` is (dwa - flight) / (dwa - bound) over unreliable metres (nan when
+    dwa is already at the bound; 0 for the dwa flight itself).
+    """
+
+    flight: Flight
+    bound: LowerBound
+    dwa: Flight
+    avoided: float
+    straight_m: float
+
+
+def evaluate(
+    site: Site,
     start: tuple[float, float],
     goal: tuple[float, float],
     planner: str,
-    profile_name: str,
-    out: Path,
     max_time_s: float = 400.0,
-) -> Flight:
-    """Fly ``planner`` from start to goal over the world; write trajectory.csv and plan.png."""
-    world = load_world(world_dir)
-    profile = get_profile(profile_name)
-    config = CostMapConfig()
-    pmap = site_planning_map(world, profile, config)
-    unreliable = np.ascontiguousarray(np.flipud(world.unreliable_mask()))
-    flight = fly(pmap, unreliable, start, goal, PlannerConfig(kind=planner), max_time_s=max_time_s)
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "trajectory.csv").open("w", newline="") as f:
+    k: float = DEFAULT_K,
+    dwa: Flight | None = None,
+    config: PlannerConfig | None = None,
+) -> PlanReport:
+    """Fly ``planner`` and (unless given) plain dwa, and compute the lower bound over the
+    site's true unreliable ground around the planning map's obstacles.
+
+    ``config`` overrides the planner's configuration (its ``kind`` is set to ``planner``).
+    """
+    cfg = PlannerConfig(kind=planner) if config is None else replace(config, kind=planner)
+    flight = fly(site.pmap, site.unreliable, start, goal, cfg, max_time_s=max_time_s)
+    if dwa is None:
+        dwa = (
+            flight
+            if planner == "dwa"
+            else fly(
+                site.pmap,
+                site.unreliable,
+                start,
+                goal,
+                replace(cfg, kind="dwa"),
+                max_time_s=max_time_s,
+            )
+        )
+    bound = lower_bound(site.pmap.grid, site.unreliable, site.pmap.obstacles, start, goal, k)
+    avoided = avoided_share(dwa.unreliable_m, flight.unreliable_m, bound.unreliable_m)
+    straight = math.hypot(goal[0] - start[0], goal[1] - start[1])
+    return PlanReport(flight, bound, dwa, avoided, straight)
+
+
+def write_trajectory(flight: Flight, path: Path) -> None:
+    """The flight as CSV: time (s), position (m), yaw (deg), speed (m/s), unreliable (0/1)."""
+    with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["time_s", "north_m", "east_m", "yaw_deg", "speed_m_s", "unreliable"])
         for t, (n, e), yaw, v, bad in zip(
@@ -89,5 +200,33 @@ def run_plan(
                     int(bad),
                 ]
             )
-    draw(world, flight, start, goal, str(out / "plan.png"))
-    return flight
+
+
+def run_plan(
+    world_dir: Path,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    planner: str,
+    profile_name: str,
+    out: Path,
+    max_time_s: float = 400.0,
+    altitude_m: float = DEFAULT_ALTITUDE_M,
+    mission: Mission | None = None,
+    home_ne_m: tuple[float, float] | None = None,
+) -> PlanReport:
+    """Fly ``planner`` from start to goal over the world (and dwa beside it, for the
+    avoided share); write trajectory.csv and plan.png.
+
+    ``mission``'s geofence and no-fly polygons become obstacles, placed with home at
+    ``home_ne_m`` (world metres; default the start).
+    """
+    world = load_world(world_dir)
+    static = None
+    if mission is not None:
+        static = mission_obstacles(world, mission, home_ne_m or start)
+    site = prepare_site(world, profile_name, altitude_m, static)
+    report = evaluate(site, start, goal, planner, max_time_s)
+    out.mkdir(parents=True, exist_ok=True)
+    write_trajectory(report.flight, out / "trajectory.csv")
+    draw(world, report.flight, start, goal, str(out / "plan.png"), report.bound.path_ne_m)
+    return report

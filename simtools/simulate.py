@@ -13,7 +13,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.costmap import PlanningMap, sample
+from companion.core.grid import GridSpec
+from companion.planning.costmap import PlanningMap
 from companion.planning.dwa import DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
@@ -24,7 +25,13 @@ Array = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Flight:
-    """A flown trajectory. ``unreliable`` is per step (over unreliable ground)."""
+    """A flown trajectory. ``unreliable`` is per step (over unreliable ground).
+
+    ``flight_m``/``unreliable_m``: metres flown, in all and over unreliable ground.
+    ``stops``: cycles with no admissible rollout. ``recoveries``: recoveries
+    started by the stuck detector; ``recovery_s`` seconds flown in one.
+    ``longest_hover_s``: the longest stretch below ``HOVER_M_S``, seconds.
+    """
 
     times_s: Array
     positions_ne_m: Array
@@ -36,12 +43,43 @@ class Flight:
     unreliable_m: float
     cycle_s_median: float
     stops: int
+    recoveries: int = 0
+    recovery_s: float = 0.0
+    longest_hover_s: float = 0.0
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1])
+
+
+HOVER_M_S = 0.5
+"""Below this ground speed, m/s, the vehicle counts as hovering."""
+
+
+def longest_run_s(flags: npt.NDArray[np.bool_], period_s: float) -> float:
+    """Longest run of consecutive True flags, in seconds of ``period_s`` each."""
+    if not flags.any():
+        return 0.0
+    padded = np.concatenate([[0], flags.astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(padded))
+    return float((edges[1::2] - edges[::2]).max() * period_s)
 
 
 def path_lengths(positions_ne_m: Array, unreliable: npt.NDArray[np.bool_]) -> tuple[float, float]:
-    """Total length and length over unreliable ground (by each segment's end point)."""
+    """Total length and length over unreliable ground (by each segment's end point), metres."""
     seg = np.hypot(*np.diff(positions_ne_m, axis=0).T)
     return float(seg.sum()), float(seg[unreliable[1:]].sum())
+
+
+def over_unreliable(
+    grid: GridSpec, unreliable_grid: npt.NDArray[np.bool_], positions_ne_m: Array
+) -> npt.NDArray[np.bool_]:
+    """Per position (metres): whether its cell of ``unreliable_grid`` (grid order, row 0
+    south) is unreliable; positions off the grid count as reliable."""
+    i, j, inside = grid.cells(positions_ne_m[:, 0], positions_ne_m[:, 1])
+    bad = np.zeros(len(positions_ne_m), bool)
+    bad[inside] = unreliable_grid[i[inside], j[inside]]
+    return bad
 
 
 def fly(
@@ -74,7 +112,7 @@ def fly(
     substeps = max(1, round(period * physics_hz))
     t = 0.0
     times, pos, yaws, speeds, cycles = [0.0], [start_ne_m], [yaw0], [0.0], []
-    reached, stops = False, 0
+    reached, stops, recovery_cycles = False, 0, 0
     while t < max_time_s:
         v_ne = truth.velocity_ned_m_s[:2]
         forward = float(v_ne[0] * math.cos(truth.yaw_rad) + v_ne[1] * math.sin(truth.yaw_rad))
@@ -93,6 +131,7 @@ def fly(
             break
         if out.decision.reason is not None:
             stops += 1
+        recovery_cycles += out.recovery_level > 0
         d = out.decision
         cmd = MotionCommand(
             np.array(
@@ -112,10 +151,7 @@ def fly(
         yaws.append(truth.yaw_rad)
         speeds.append(float(np.hypot(*truth.velocity_ned_m_s[:2])))
     positions = np.array(pos, dtype=np.float64)
-    bad = (
-        sample(pmap.grid, unreliable_grid.astype(np.float64), positions[:, 0], positions[:, 1], 0.0)
-        > 0.5
-    )
+    bad = over_unreliable(pmap.grid, unreliable_grid, positions)
     flight_m, unreliable_m = path_lengths(positions, bad)
     return Flight(
         np.array(times),
@@ -128,4 +164,7 @@ def fly(
         unreliable_m,
         float(np.median(cycles)),
         stops,
+        pstate.recoveries,
+        recovery_cycles * period,
+        longest_run_s(np.array(speeds) < HOVER_M_S, period),
     )

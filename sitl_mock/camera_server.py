@@ -111,14 +111,18 @@ StateSource = Callable[[], tuple[VehicleState, float]]
 
 
 class CameraServer:
-    """Renders the view at ``rate_hz`` in a worker thread and serves it over HTTP."""
+    """Renders the view at ``rate_hz`` in a worker thread and serves it over HTTP.
+
+    ``drag_per_s`` is the airframe's ``KinematicLimits.drag_per_s`` (1/s): the view's
+    tilt follows from it and the vehicle's acceleration.
+    """
 
     def __init__(
         self,
         config: CameraServerConfig,
         placement: Placement,
         source: StateSource,
-        drag_per_s: float = 0.15,
+        drag_per_s: float,
     ) -> None:
         self.config = config
         self.placement = placement

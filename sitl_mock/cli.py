@@ -35,6 +35,17 @@ def _command_id(text: str) -> int:
     return value
 
 
+def _message_id(text: str) -> int:
+    """A MAVLink message by id or by name (``MAVLINK_MSG_ID_`` may be left off)."""
+    if text.isdigit():
+        return int(text)
+    name = text.upper().removeprefix("MAVLINK_MSG_ID_")
+    value = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+    if not isinstance(value, int):
+        raise argparse.ArgumentTypeError(f"unknown message {text!r}")
+    return value
+
+
 def _param(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep:
@@ -101,7 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--home", type=_home, default=(47.397742, 8.545594, 488.0), metavar="LAT,LON,ALT"
     )
     run.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
-    run.add_argument("--estimator-ready-s", type=float, default=2.0)
+    run.add_argument(
+        "--estimator-ready-s",
+        type=float,
+        default=None,
+        help="seconds until the position estimate is valid and arming is allowed "
+        "(default: the flavour's, PX4 2 s, ArduPilot 35 s as a real EKF)",
+    )
     run.add_argument("--truth-log", type=Path, help="CSV of truth beside estimate")
     scene = run.add_argument_group("world, camera and drift")
     scene.add_argument("--world", type=Path, help="world folder (see README: world format)")
@@ -148,6 +165,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="CMD",
         help="never answer this MAV_CMD",
+    )
+    faults.add_argument(
+        "--silence",
+        type=_message_id,
+        action="append",
+        default=[],
+        metavar="MSG",
+        help="never send this message (id or name, e.g. 32 or LOCAL_POSITION_NED), "
+        "even when asked for it; repeatable",
     )
     faults.add_argument("--seed", type=int, default=0)
 
@@ -202,6 +228,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         heartbeat_outages=tuple(args.heartbeat_stop),
         refused_commands=frozenset(args.refuse),
         ignored_commands=frozenset(args.ignore),
+        silenced_messages=tuple(args.silence),
         seed=args.seed,
     )
     camera = None

@@ -21,11 +21,10 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core.camera_model import CameraModel, Pose, ground_intersections
+from companion.core.geodesy import ned_to_geodetic
 from companion.core.sitemap import DriftParams, World
-from sitl_mock.dynamics import VehicleState
+from sitl_mock.dynamics import DEFAULT_DRAG_PER_S, VehicleState
 from sitl_mock.estimation import EstimateError
-
-EARTH_RADIUS_M = 6_378_137.0
 
 
 @dataclass(frozen=True)
@@ -50,8 +49,12 @@ class Placement:
     def centre(cls, world: World) -> Placement:
         return cls(world, world.size_north_m / 2, world.size_east_m / 2)
 
-    def world_pose(self, truth: VehicleState, drag_per_s: float = 0.15) -> Pose:
-        """The vehicle's true pose in the world frame (x north, y east, metres; z down)."""
+    def world_pose(self, truth: VehicleState, drag_per_s: float) -> Pose:
+        """The vehicle's true pose in the world frame (x north, y east, metres; z down).
+
+        ``drag_per_s`` is the airframe's (``KinematicLimits.drag_per_s``, 1/s): the tilt
+        follows from it, so it must be the value the dynamics fly with.
+        """
         p = truth.position_ned_m
         roll, pitch = truth.roll_pitch_rad(drag_per_s)
         return Pose(
@@ -65,10 +68,9 @@ class Placement:
 
     def home_geodetic(self) -> tuple[float, float]:
         """Home latitude and longitude, degrees, from the world's geodetic origin (SW corner)."""
-        lat0 = math.radians(self.world.origin_lat_deg)
-        lat = self.world.origin_lat_deg + math.degrees(self.home_north_m / EARTH_RADIUS_M)
-        lon = self.world.origin_lon_deg + math.degrees(
-            self.home_east_m / (EARTH_RADIUS_M * math.cos(lat0))
+        w = self.world
+        lat, lon, _ = ned_to_geodetic(
+            self.home_north_m, self.home_east_m, 0.0, w.origin_lat_deg, w.origin_lon_deg, 0.0
         )
         return lat, lon
 
@@ -87,6 +89,8 @@ class VisualDrift:
 
     Off-world footprint samples count as unreliable (nothing known to track).
     Below ``min_altitude_m`` (on the ground, taking off) the good-texture rate applies.
+    ``drag_per_s`` (1/s) sets the tilt of the view; pass the vehicle's
+    ``KinematicLimits.drag_per_s``.
     """
 
     def __init__(
@@ -96,11 +100,13 @@ class VisualDrift:
         params: DriftParams | None = None,
         seed: int = 0,
         min_altitude_m: float = 1.0,
+        drag_per_s: float = DEFAULT_DRAG_PER_S,
     ) -> None:
         self.placement = placement
         self.camera = camera
         self.params = params or placement.world.drift
         self.min_altitude_m = min_altitude_m
+        self.drag_per_s = drag_per_s
         world = placement.world
         self._vo_bad = np.isin(world.labels, sorted(world.unreliable_classes))
         self._shadow = world.shadow_mask()
@@ -123,7 +129,7 @@ class VisualDrift:
 
     def step(self, truth: VehicleState, dt_s: float) -> EstimateError:
         p = self.params
-        pose = self.placement.world_pose(truth)
+        pose = self.placement.world_pose(truth, self.drag_per_s)
         low = pose.altitude_m < self.min_altitude_m
         share = 0.0 if low else self.view_unreliable_share(pose)
         shadow = self.in_shadow(pose)

@@ -20,6 +20,10 @@ import numpy.typing as npt
 
 GRAVITY_M_S2 = 9.80665
 
+DEFAULT_DRAG_PER_S = 0.15
+"""Linear drag of the simulated airframe, 1/s: the one default of ``KinematicLimits.drag_per_s``.
+Everything that tilts the vehicle from its motion takes the configured value, not this."""
+
 Vec3 = npt.NDArray[np.float64]
 
 
@@ -43,7 +47,7 @@ class KinematicLimits:
     velocity_lag_s: float = 0.15
     yawspeed_max_rad_s: float = math.radians(45.0)
     yaw_lag_s: float = 0.1
-    drag_per_s: float = 0.15
+    drag_per_s: float = DEFAULT_DRAG_PER_S
 
     def __post_init__(self) -> None:
         for name in (
@@ -84,8 +88,9 @@ class VehicleState:
         """Height above the ground plane (home), metres, up positive."""
         return -float(self.position_ned_m[2])
 
-    def roll_pitch_rad(self, drag_per_s: float = 0.15) -> tuple[float, float]:
-        """Tilt that the current horizontal acceleration and drag need."""
+    def roll_pitch_rad(self, drag_per_s: float) -> tuple[float, float]:
+        """Tilt (roll, pitch), radians, that the current horizontal acceleration and drag
+        need; ``drag_per_s`` (1/s) must be the airframe's ``KinematicLimits.drag_per_s``."""
         if self.on_ground:
             return 0.0, 0.0
         a = self.accel_ned_m_s2[:2] + drag_per_s * self.velocity_ned_m_s[:2]

@@ -41,6 +41,9 @@ class TimeWindow:
         return cls(start, end)
 
 
+_MAX_MESSAGE_ID = 0xFFFFFF  # MAVLink 2 message ids are 24 bits
+
+
 def _in_any(windows: tuple[TimeWindow, ...], t_s: float) -> bool:
     return any(w.contains(t_s) for w in windows)
 
@@ -56,6 +59,10 @@ class FaultPlan:
         heartbeat_outages: windows in which no HEARTBEAT is sent (all else is).
         refused_commands: MAV_CMD ids answered with MAV_RESULT_DENIED.
         ignored_commands: MAV_CMD ids received but never answered.
+        silenced_messages: MAVLink message ids never sent on any link, not even
+            when a client asks for them (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
+            REQUEST_DATA_STREAM are still accepted): a stream that never arrives.
+            Stored sorted and without repeats.
         seed: seed of the loss draw, so lossy runs repeat.
     """
 
@@ -65,6 +72,7 @@ class FaultPlan:
     heartbeat_outages: tuple[TimeWindow, ...] = ()
     refused_commands: frozenset[int] = field(default_factory=frozenset)
     ignored_commands: frozenset[int] = field(default_factory=frozenset)
+    silenced_messages: tuple[int, ...] = ()
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -75,12 +83,23 @@ class FaultPlan:
         overlap = self.refused_commands & self.ignored_commands
         if overlap:
             raise ValueError(f"FaultPlan: commands {sorted(overlap)} are both refused and ignored")
+        bad = [m for m in self.silenced_messages if not 0 <= m <= _MAX_MESSAGE_ID]
+        if bad:
+            raise ValueError(
+                f"FaultPlan.silenced_messages: {bad} are not MAVLink message ids "
+                f"(0..{_MAX_MESSAGE_ID})"
+            )
+        object.__setattr__(self, "silenced_messages", tuple(sorted(set(self.silenced_messages))))
 
     def link_cut(self, t_s: float) -> bool:
         return _in_any(self.link_cuts, t_s)
 
     def heartbeat_stopped(self, t_s: float) -> bool:
         return _in_any(self.heartbeat_outages, t_s)
+
+    def silenced(self, msg_id: int) -> bool:
+        """Whether message ``msg_id`` is never to be sent."""
+        return msg_id in self.silenced_messages
 
 
 def close_windows(windows: tuple[TimeWindow, ...], t_s: float) -> tuple[TimeWindow, ...]:

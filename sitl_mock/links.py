@@ -2,8 +2,10 @@
 
 A *link* is what the user names on the command line. A link opens one or more
 *channels*: a UDP link is one channel, a TCP server opens one per connected
-client. Each channel has its own parser, its own sequence numbers and its own
-message rates, as a real autopilot's MAVLink instances do.
+client. Each channel has its own parser and its own sequence numbers. The
+message rates a client asked for belong to the link (see
+:mod:`sitl_mock.services`), so that, as on a real autopilot's serial port, the
+next client on the same link finds them still in force.
 """
 
 from __future__ import annotations
@@ -92,7 +94,11 @@ class _Writer:
 
 
 class Channel:
-    """One MAVLink conversation: a parser, an encoder and a byte sink."""
+    """One MAVLink conversation: a parser, an encoder and a byte sink.
+
+    ``link_index`` is the position of the channel's link in the vehicle's
+    configuration (ArduPilot's SRn_* parameters are numbered by it).
+    """
 
     def __init__(
         self,
@@ -102,8 +108,10 @@ class Channel:
         system_id: int,
         component_id: int,
         rng: random.Random,
+        link_index: int = 0,
     ) -> None:
         self.name = name
+        self.link_index = link_index
         self._sink = sink
         self._raw_write = write
         self._rng = rng
@@ -112,14 +120,16 @@ class Channel:
         self.mav.robust_parsing = True
         self._parser = mavlink.MAVLink(None, 255, 0)
         self._parser.robust_parsing = True
-        # Per-channel telemetry schedule, filled by the vehicle.
-        self.intervals_s: dict[int, float] = {}
+        # When each streamed message is next due on this channel (vehicle seconds);
+        # kept by the MAVLink services, which own the rates.
         self.next_due_s: dict[int, float] = {}
         self.sent = 0
         self.received = 0
 
     def send(self, msg: Any) -> None:
-        """Encode and send one message (faults apply)."""
+        """Encode and send one message (faults apply; silenced messages never go)."""
+        if self._sink.faults().silenced(int(msg.get_msgId())):
+            return
         self.mav.send(msg)
 
     def _lost(self) -> bool:
@@ -160,9 +170,16 @@ class Link:
     """One link named by a :class:`LinkSpec`; :meth:`run` serves it until cancelled."""
 
     def __init__(
-        self, spec: LinkSpec, sink: ChannelSink, system_id: int, component_id: int, seed: int
+        self,
+        spec: LinkSpec,
+        sink: ChannelSink,
+        system_id: int,
+        component_id: int,
+        seed: int,
+        index: int = 0,
     ) -> None:
         self.spec = spec
+        self.index = index
         self._sink = sink
         self._sysid = system_id
         self._compid = component_id
@@ -171,7 +188,7 @@ class Link:
         self.bound_port: int | None = None
 
     def _channel(self, name: str, write: Callable[[bytes], None]) -> Channel:
-        return Channel(name, self._sink, write, self._sysid, self._compid, self._rng)
+        return Channel(name, self._sink, write, self._sysid, self._compid, self._rng, self.index)
 
     async def run(self) -> None:
         """Serve the link until cancelled; closes its sockets on the way out."""

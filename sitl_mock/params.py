@@ -98,14 +98,51 @@ ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
     _i("FENCE_ENABLE", 0),
     _f("FENCE_RADIUS", 300.0),
     _f("FENCE_ALT_MAX", 100.0),
-    _i("SR0_POSITION", 3),
-    _i("SR0_EXTRA1", 4),
+)
+
+# ArduPilot's per-link stream-rate groups (GCS_MAVLINK streamRates), in Hz. One
+# set per link, SR0_* for the first. A real ArduCopter defaults every one to 0
+# (on current master they are called MAVn_*; the mock keeps the older SRn_*).
+# Which messages each group carries is sitl_mock.telemetry.ARDUPILOT_STREAM_GROUPS.
+STREAM_RATE_SUFFIXES: tuple[str, ...] = (
+    "RAW_SENS",
+    "EXT_STAT",
+    "RC_CHAN",
+    "RAW_CTRL",
+    "POSITION",
+    "EXTRA1",
+    "EXTRA2",
+    "EXTRA3",
+    "PARAMS",
+    "ADSB",
 )
 
 
-def specs_for(flavour: Flavour) -> tuple[ParamSpec, ...]:
-    """The parameter set of a flavour, in index order."""
-    return PX4_PARAMS if flavour is Flavour.PX4 else ARDUPILOT_PARAMS
+def stream_rate_param(link_index: int, suffix: str) -> str:
+    """The name of link ``link_index``'s rate parameter for one stream group."""
+    return f"SR{link_index}_{suffix}"
+
+
+def parse_stream_rate_param(name: str) -> tuple[int, str] | None:
+    """(link index, group suffix) of an ``SRn_GROUP`` name, or None for other names."""
+    head, sep, suffix = name.partition("_")
+    if not sep or not head.startswith("SR") or not head[2:].isdigit():
+        return None
+    if suffix not in STREAM_RATE_SUFFIXES:
+        return None
+    return int(head[2:]), suffix
+
+
+def specs_for(flavour: Flavour, links: int = 1) -> tuple[ParamSpec, ...]:
+    """The parameter set of a flavour serving ``links`` links, in index order."""
+    if links < 1:
+        raise ValueError(f"specs_for links: at least 1, got {links}")
+    if flavour is Flavour.PX4:
+        return PX4_PARAMS
+    rates = tuple(
+        _i(stream_rate_param(n, suffix), 0) for n in range(links) for suffix in STREAM_RATE_SUFFIXES
+    )
+    return ARDUPILOT_PARAMS + rates
 
 
 class ParamStore:
@@ -116,9 +153,11 @@ class ParamStore:
     autopilot type, so the store must encode as the flavour does.
     """
 
-    def __init__(self, flavour: Flavour, overrides: Mapping[str, float] | None = None) -> None:
+    def __init__(
+        self, flavour: Flavour, overrides: Mapping[str, float] | None = None, links: int = 1
+    ) -> None:
         self._flavour = flavour
-        self._specs = specs_for(flavour)
+        self._specs = specs_for(flavour, links)
         self._index = {spec.name: i for i, spec in enumerate(self._specs)}
         self._values = [spec.default for spec in self._specs]
         for name, value in (overrides or {}).items():

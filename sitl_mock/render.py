@@ -49,9 +49,7 @@ class Frame:
 
 def world_pixel_to_ground(world: World) -> npt.NDArray[np.float64]:
     """A (3x3): ground (north, east, 1) = A @ (col, row, 1) at pixel centres."""
-    mpp = world.metres_per_pixel
-    h = world.labels.shape[0]
-    return np.array([[0.0, -mpp, (h - 0.5) * mpp], [mpp, 0.0, 0.5 * mpp], [0.0, 0.0, 1.0]])
+    return world.grid.north_up_pixel_to_ground()
 
 
 def view_homography(world: World, pose: Pose, camera: CameraModel) -> npt.NDArray[np.float64]:

@@ -1,4 +1,4 @@
-"""Telemetry messages built from one snapshot of the vehicle, and their default rates."""
+"""Telemetry messages built from one snapshot of the vehicle, their default rates and groups."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ EARTH_RADIUS_M = 6_378_137.0
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
+MSG_TIMESYNC = 111
 MSG_GPS_RAW_INT = 24
 MSG_ATTITUDE = 30
 MSG_LOCAL_POSITION_NED = 32
@@ -23,9 +24,11 @@ MSG_GLOBAL_POSITION_INT = 33
 MSG_VFR_HUD = 74
 MSG_AUTOPILOT_VERSION = 148
 MSG_BATTERY_STATUS = 147
+MSG_EKF_STATUS_REPORT = 193  # ardupilotmega dialect: ArduPilot only
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 
+# PX4: what its MAVLink instances stream unasked (normal mode), per link.
 DEFAULT_RATES_HZ: dict[int, float] = {
     MSG_HEARTBEAT: 1.0,
     MSG_SYS_STATUS: 1.0,
@@ -39,21 +42,77 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     MSG_VFR_HUD: 4.0,
 }
 
-# REQUEST_DATA_STREAM groups, as ArduPilot assigns messages to them.
-DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    int(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS): (
-        MSG_SYS_STATUS,
-        MSG_GPS_RAW_INT,
-        MSG_EXTENDED_SYS_STATE,
-    ),
-    int(mavlink.MAV_DATA_STREAM_POSITION): (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
-    int(mavlink.MAV_DATA_STREAM_EXTRA1): (MSG_ATTITUDE,),
-    int(mavlink.MAV_DATA_STREAM_EXTRA2): (MSG_VFR_HUD,),
-    int(mavlink.MAV_DATA_STREAM_EXTRA3): (MSG_BATTERY_STATUS, MSG_HOME_POSITION),
+# ArduCopter: what it sends whatever its stream-rate parameters say. ArduPilot
+# sends a TIMESYNC request every 10 s to estimate the link's clock offset.
+ARDUPILOT_FIXED_RATES_HZ: dict[int, float] = {
+    MSG_HEARTBEAT: 1.0,
+    MSG_TIMESYNC: 0.1,
 }
-DATA_STREAM_GROUPS[int(mavlink.MAV_DATA_STREAM_ALL)] = tuple(
-    sorted({m for group in DATA_STREAM_GROUPS.values() for m in group})
+
+
+@dataclass(frozen=True)
+class StreamGroup:
+    """One of ArduPilot's stream groups (REQUEST_DATA_STREAM id, SRn_* suffix).
+
+    ``messages`` are the group's members that the mock builds; the real groups
+    hold more (RAW_IMU, POWER_STATUS, MEMINFO, NAV_CONTROLLER_OUTPUT, AHRS2, ...).
+    """
+
+    stream_id: int
+    param_suffix: str
+    messages: tuple[int, ...]
+
+
+# As ArduCopter's GCS_Mavlink.cpp assigns them (STREAM_*_msgs). EXTENDED_SYS_STATE
+# and HOME_POSITION belong to no group there: they come only on request
+# (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE).
+ARDUPILOT_STREAM_GROUPS: tuple[StreamGroup, ...] = (
+    StreamGroup(int(mavlink.MAV_DATA_STREAM_RAW_SENSORS), "RAW_SENS", ()),
+    StreamGroup(
+        int(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS), "EXT_STAT", (MSG_SYS_STATUS, MSG_GPS_RAW_INT)
+    ),
+    StreamGroup(int(mavlink.MAV_DATA_STREAM_RC_CHANNELS), "RC_CHAN", ()),
+    StreamGroup(int(mavlink.MAV_DATA_STREAM_RAW_CONTROLLER), "RAW_CTRL", ()),
+    StreamGroup(
+        int(mavlink.MAV_DATA_STREAM_POSITION),
+        "POSITION",
+        (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
+    ),
+    StreamGroup(int(mavlink.MAV_DATA_STREAM_EXTRA1), "EXTRA1", (MSG_ATTITUDE,)),
+    StreamGroup(int(mavlink.MAV_DATA_STREAM_EXTRA2), "EXTRA2", (MSG_VFR_HUD,)),
+    StreamGroup(
+        int(mavlink.MAV_DATA_STREAM_EXTRA3),
+        "EXTRA3",
+        (MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT),
+    ),
 )
+
+# Messages of ArduPilot's own dialect, which PX4 neither streams nor accepts a rate for.
+ARDUPILOT_ONLY: frozenset[int] = frozenset({MSG_EKF_STATUS_REPORT})
+
+
+def stream_groups(stream_id: int) -> tuple[StreamGroup, ...]:
+    """The groups a REQUEST_DATA_STREAM id names (MAV_DATA_STREAM_ALL: every one)."""
+    if stream_id == int(mavlink.MAV_DATA_STREAM_ALL):
+        return ARDUPILOT_STREAM_GROUPS
+    return tuple(g for g in ARDUPILOT_STREAM_GROUPS if g.stream_id == stream_id)
+
+
+def group_of(msg_id: int) -> StreamGroup | None:
+    """The ArduPilot stream group carrying ``msg_id``, or None."""
+    for group in ARDUPILOT_STREAM_GROUPS:
+        if msg_id in group.messages:
+            return group
+    return None
+
+
+def group_by_suffix(suffix: str) -> StreamGroup | None:
+    """The ArduPilot stream group behind an SRn_<suffix> parameter, or None."""
+    for group in ARDUPILOT_STREAM_GROUPS:
+        if group.param_suffix == suffix:
+            return group
+    return None
+
 
 _SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -105,30 +164,53 @@ class Snapshot:
 def ned_to_geodetic(
     north_m: float, east_m: float, down_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
 ) -> tuple[float, float, float]:
-    """Flat-earth conversion around the home point: (lat deg, lon deg, alt m AMSL)."""
-    lat = lat0_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = lon0_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
-    return lat, lon, alt0_m - down_m
+    """Flat-earth conversion around the home point: (lat deg, lon deg, alt m AMSL).
+
+    The core's conversion (:mod:`companion.core.geodesy`), the one the world's origin uses.
+    """
+    # Imported here to keep this edit inside the function while telemetry.py is rewritten;
+    # the import belongs at the top of the module.
+    from companion.core import geodesy
+
+    return geodesy.ned_to_geodetic(north_m, east_m, down_m, lat0_deg, lon0_deg, alt0_m)
 
 
-def _base_mode(s: Snapshot) -> int:
+_MANUAL_BEHAVIOURS = (Behaviour.MANUAL, Behaviour.ALTITUDE)
+
+
+def base_mode(s: Snapshot) -> int:
+    """HEARTBEAT.base_mode as the flavour computes it.
+
+    ArduCopter sets custom-mode, stabilize and manual-input always (81 when
+    disarmed), guided while its horizontal position controller runs (armed and
+    flying in a position mode), and safety-armed (128) when armed.
+    """
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if s.flavour is Flavour.ARDUPILOT:
+        base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if s.armed and not s.truth.on_ground and s.mode.behaviour not in _MANUAL_BEHAVIOURS:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    elif s.mode.behaviour not in _MANUAL_BEHAVIOURS:
+        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     if s.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if s.mode.behaviour not in (Behaviour.MANUAL, Behaviour.ALTITUDE):
-        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     return int(base)
 
 
+BOOT_S = 1.0  # system_status is BOOT this long: in the first heartbeat, as on ArduCopter
+
+
 def heartbeat(mav: Any, s: Snapshot) -> Any:
-    if not s.estimate_ready:
-        status = mavlink.MAV_STATE_BOOT if s.time_s < 0.5 else mavlink.MAV_STATE_STANDBY
+    if s.armed:
+        status = mavlink.MAV_STATE_ACTIVE
+    elif s.time_s < BOOT_S and not s.estimate_ready:
+        status = mavlink.MAV_STATE_BOOT
     else:
-        status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
+        status = mavlink.MAV_STATE_STANDBY
     return mav.heartbeat_encode(
         mavlink.MAV_TYPE_QUADROTOR,
         s.flavour.mav_autopilot,
-        _base_mode(s),
+        base_mode(s),
         s.mode.custom_mode,
         status,
     )
@@ -260,6 +342,36 @@ def vfr_hud(mav: Any, s: Snapshot) -> Any:
     return mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, -float(v[2]))
 
 
+_EKF_READY_FLAGS = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_HORIZ_REL
+    | mavlink.EKF_POS_HORIZ_ABS
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_PRED_POS_HORIZ_REL
+    | mavlink.EKF_PRED_POS_HORIZ_ABS
+)
+# Before GPS: attitude and height only, the horizontal position held constant.
+_EKF_NO_GPS_FLAGS = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_CONST_POS_MODE
+)
+
+
+def ekf_status_report(mav: Any, s: Snapshot) -> Any:
+    """ArduPilot's EKF_STATUS_REPORT: solution flags and normalised innovation variances."""
+    flags = _EKF_READY_FLAGS if s.estimate_ready else _EKF_NO_GPS_FLAGS
+    return mav.ekf_status_report_encode(int(flags), 0.05, 0.05, 0.05, 0.05, 0.0)
+
+
+def timesync(mav: Any, s: Snapshot) -> Any:
+    """A TIMESYNC request (tc1 = 0), stamped with vehicle time in nanoseconds."""
+    return mav.timesync_encode(0, int(s.time_s * 1e9))
+
+
 def autopilot_version(mav: Any, flavour: Flavour, system_id: int) -> Any:
     caps = (
         mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -290,4 +402,6 @@ BUILDERS = {
     MSG_HOME_POSITION: home_position,
     MSG_BATTERY_STATUS: battery_status,
     MSG_VFR_HUD: vfr_hud,
+    MSG_TIMESYNC: timesync,
+    MSG_EKF_STATUS_REPORT: ekf_status_report,
 }

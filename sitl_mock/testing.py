@@ -5,6 +5,12 @@ real autopilot is a separate computer: a test that blocks its own loop (a
 pymavlink ``recv_match``) does not freeze the vehicle, and the vehicle's
 100 Hz physics do not wait on the test.
 
+Faults injected from the test (``mock.vehicle.stop_heartbeats()``,
+``.cut_links(s)``, ``.set_faults(plan)``, :meth:`VehicleThread.call`) run on
+the vehicle's own loop and return once applied. A message handler of the mock
+that raised fails the test when the vehicle stops (:class:`HandlerCrashed`),
+although the link stayed up while it flew.
+
 Example::
 
     async with mock_vehicle("px4") as mock:
@@ -19,14 +25,47 @@ import asyncio
 import contextlib
 import socket
 import threading
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, replace
-from typing import Any
+from types import TracebackType
+from typing import Any, TypeVar
 
 from sitl_mock.estimation import EstimationErrorModel
 from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Flavour
+from sitl_mock.services import HandlerError
 from sitl_mock.vehicle import MockVehicle, VehicleConfig
+
+T = TypeVar("T")
+
+# Readiness of a mock started by mock_vehicle() whose config leaves it open:
+# short, so that a test does not wait out a real ArduCopter EKF's 30-40 s.
+QUICK_READY_S = 2.0
+
+
+class HandlerCrashed(AssertionError):
+    """A message handler of the mock raised while a test flew it.
+
+    Attributes:
+        errors: every crash, in order.
+    """
+
+    def __init__(self, errors: list[HandlerError]) -> None:
+        self.errors = errors
+        lines = [f"{e.message_type} on {e.channel} at {e.time_s:.2f} s: {e.error}" for e in errors]
+        super().__init__(
+            f"{len(errors)} message handler(s) of the mock raised:\n"
+            + "\n".join(lines)
+            + "\n\nfirst traceback:\n"
+            + errors[0].traceback
+        )
+
+
+def raise_handler_errors(vehicle: MockVehicle) -> None:
+    """Raise :class:`HandlerCrashed` if any of ``vehicle``'s message handlers raised."""
+    errors = vehicle.handler_errors
+    if errors:
+        raise HandlerCrashed(errors)
 
 
 @dataclass(frozen=True)
@@ -52,7 +91,11 @@ def free_udp_port() -> int:
 
 
 class VehicleThread:
-    """A :class:`MockVehicle` running in a background thread; a context manager."""
+    """A :class:`MockVehicle` running in a background thread; a context manager.
+
+    Leaving the context stops the vehicle and, unless the block raised, raises
+    :class:`HandlerCrashed` if a message handler crashed meanwhile.
+    """
 
     def __init__(
         self, config: VehicleConfig, error_model: EstimationErrorModel | None = None
@@ -105,18 +148,25 @@ class VehicleThread:
         if self._error is not None:
             raise RuntimeError("mock vehicle stopped with an error") from self._error
 
-    def call(self, fn: Any, *args: Any) -> None:
-        """Run ``fn(*args)`` on the vehicle's loop (for changes that must be atomic)."""
-        if self._loop is None:
-            raise RuntimeError("mock vehicle not started")
-        self._loop.call_soon_threadsafe(fn, *args)
+    def call(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run ``fn(*args)`` on the vehicle's loop; return its result once it has run there."""
+        if self._loop is None or not self._thread.is_alive():
+            raise RuntimeError("mock vehicle not running")
+        return self.vehicle.apply(fn, *args)
 
     def __enter__(self) -> VehicleThread:
         self.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.stop()
+        if exc_type is None:
+            raise_handler_errors(self.vehicle)
 
 
 @dataclass(frozen=True)
@@ -157,19 +207,29 @@ async def mock_vehicle(
     tcp_links: int = 1,
     error_model: EstimationErrorModel | None = None,
     config: VehicleConfig | None = None,
+    estimator_ready_s: float | None = QUICK_READY_S,
 ) -> AsyncIterator[RunningMock]:
     """Start a mock vehicle on free ports; stop it on exit.
 
     UDP links send to a free port (the client listens there, as with PX4 SITL);
     TCP links listen on a free port. ``config`` supplies everything else (its
-    ``links`` and ``flavour`` are replaced).
+    ``links`` and ``flavour`` are replaced). ``estimator_ready_s`` is the
+    readiness where ``config`` leaves it None: :data:`QUICK_READY_S` by
+    default, None for the flavour's realistic one (ArduCopter 35 s).
+
+    Raises:
+        HandlerCrashed: on leaving without an exception, if a message handler
+            of the mock raised meanwhile.
     """
     specs = _plan_links(udp_links, tcp_links)
     base = config or VehicleConfig(links=tuple(specs))
-    cfg = replace(base, flavour=Flavour(flavour), links=tuple(specs))
+    ready = base.estimator_ready_s if base.estimator_ready_s is not None else estimator_ready_s
+    cfg = replace(base, flavour=Flavour(flavour), links=tuple(specs), estimator_ready_s=ready)
     thread = VehicleThread(cfg, error_model)
     await asyncio.to_thread(thread.start)
     try:
         yield RunningMock(thread, tuple(_endpoints(specs, thread.vehicle.bound_ports)))
     finally:
         await asyncio.to_thread(thread.stop)
+    # Reached only when the block did not raise: its own failure comes first.
+    raise_handler_errors(thread.vehicle)

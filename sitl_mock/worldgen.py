@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.reliability import SITES
 from companion.core.sitemap import Building, DriftParams, World
 from companion.core.taxonomy import INDEX
 
@@ -398,22 +399,21 @@ def generate(preset: str, seed: int, size_m: float, mpp: float | None = None) ->
     cv = _Canvas(round(size_m / mpp), mpp, rng)
     if preset == "baxall":
         _baxall(cv)
-        unreliable = frozenset({C["paved-area"], C["car"]})
-        shadow_radius, drift = 0.0, DriftParams()
     else:
         _singapore(cv)
-        unreliable = frozenset({C["paved-area"], C["water"], C["pool"]})
-        shadow_radius, drift = 20.0, DriftParams()
+    # What is unreliable there, and how far the towers shadow the GPS, is the site's
+    # definition in the core, which the planner's profiles read too.
+    site = SITES[preset]
     ortho = texture(cv.labels, cv.roof_ids, cv.heights, mpp, rng)
     origin = (51.5705, -0.1410, 60.0) if preset == "baxall" else (1.2830, 103.8590, 5.0)
     return World(
         preset,
         mpp,
         *origin,
-        unreliable,
-        40.0,
-        shadow_radius,
-        drift,
+        site.unreliable_classes,
+        site.gps_shadow_min_height_m,
+        site.gps_shadow_radius_m,
+        DriftParams(),
         cv.labels,
         ortho,
         cv.heights,

@@ -11,8 +11,12 @@
       heights.png  optional: uint16 height above ground in centimetres
 
 World frame: metres, x north, y east, origin at the south-west corner of the
-images, ground at z = 0. Pixel (row r, column c) covers the square whose
-centre is north = (H - r - 0.5) * mpp, east = (c + 0.5) * mpp.
+images, ground at z = 0. The images are a grid of :mod:`companion.core.grid`
+stored north up: pixel (row r, column c) is cell (H - 1 - r, c) and covers the
+square whose centre is north = (H - r - 0.5) * mpp, east = (c + 0.5) * mpp.
+
+What a world file leaves out of its unreliable classes and GPS-shadow
+settings comes from :data:`companion.core.reliability.DEFAULT_SITE`.
 
 Fill one from a real site: orthophoto and a label raster of the same size
 (e.g. from a GIS export), the metres per pixel, the corner's coordinates.
@@ -29,6 +33,8 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from companion.core.grid import GridSpec, from_north_up
+from companion.core.reliability import DEFAULT_SITE
 from companion.core.taxonomy import INDEX, NAMES, NUM_CLASSES
 
 U8 = npt.NDArray[np.uint8]
@@ -104,18 +110,22 @@ class World:
     def size_east_m(self) -> float:
         return float(self.labels.shape[1]) * self.metres_per_pixel
 
+    @property
+    def grid(self) -> GridSpec:
+        """The images' grid: origin at the south-west corner, one cell per pixel."""
+        return GridSpec(0.0, 0.0, self.metres_per_pixel, *self.labels.shape)
+
     def pixel_of(
         self, north_m: npt.ArrayLike, east_m: npt.ArrayLike
     ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.bool_]]:
-        """Image (row, col) of world points and whether they fall inside."""
-        h, w = self.labels.shape
-        r = np.floor(h - np.asarray(north_m) / self.metres_per_pixel).astype(np.intp)
-        c = np.floor(np.asarray(east_m) / self.metres_per_pixel).astype(np.intp)
-        return r, c, (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        """Image (row, col) of world points (metres) and whether they fall inside."""
+        grid = self.grid
+        i, j, inside = grid.cells(north_m, east_m)
+        return grid.north_up_row(i), j, inside
 
     def labels_grid(self) -> U8:
         """Labels with row 0 at the south edge (the planning grid's convention)."""
-        return np.ascontiguousarray(np.flipud(self.labels))
+        return from_north_up(self.labels)
 
     def shadow_mask(self) -> npt.NDArray[np.bool_]:
         """North-up mask of ground within ``shadow_radius_m`` of buildings taller than
@@ -149,7 +159,9 @@ def load_world(folder: Path) -> World:
     try:
         mpp = float(meta["metres_per_pixel"])
         origin = meta.get("origin", {})
-        unreliable = meta.get("unreliable_classes", [])
+        unreliable = meta.get(
+            "unreliable_classes", [NAMES[i] for i in sorted(DEFAULT_SITE.unreliable_classes)]
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise WorldError("world.yaml", f"missing or bad field: {exc}") from exc
     if not mpp > 0:
@@ -188,8 +200,8 @@ def load_world(folder: Path) -> World:
         origin_lon_deg=float(origin.get("lon_deg", 0.0)),
         origin_alt_m=float(origin.get("alt_m", 0.0)),
         unreliable_classes=frozenset(INDEX[n] for n in unreliable),
-        shadow_height_m=float(shadow.get("min_height_m", 40.0)),
-        shadow_radius_m=float(shadow.get("radius_m", 0.0)),
+        shadow_height_m=float(shadow.get("min_height_m", DEFAULT_SITE.gps_shadow_min_height_m)),
+        shadow_radius_m=float(shadow.get("radius_m", DEFAULT_SITE.gps_shadow_radius_m)),
         drift=DriftParams(**meta.get("drift", {})),
         labels=labels,
         ortho=ortho,

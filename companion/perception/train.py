@@ -21,13 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from companion.core.reliability import DEFAULT_UNRELIABLE
 from companion.core.taxonomy import NAMES, NUM_CLASSES
 from companion.errors import ConfigError
 from companion.perception import data as pdata
 from companion.perception.losses import combined_loss, segmentation_loss
 from companion.perception.metrics import confusion, confusion_png, scores
 from companion.perception.models import REGISTRY, build
-from companion.planning.costs import get_profile
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,11 @@ class TrainConfig:
                 raise ConfigError(name, "must be >= 1")
         if not 0.0 <= self.aux_lambda <= 1.0:
             raise ConfigError("aux_lambda", "must be in [0, 1]")
+        # A NaN or infinite step size turns every weight NaN on the first update.
+        if not (math.isfinite(self.lr) and self.lr > 0.0):
+            raise ConfigError("lr", f"must be finite and > 0, got {self.lr}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0.0):
+            raise ConfigError("weight_decay", f"must be finite and >= 0, got {self.weight_decay}")
 
     def as_json(self) -> dict[str, Any]:
         out: dict[str, Any] = json.loads(json.dumps(asdict(self), default=str))
@@ -128,9 +133,8 @@ def evaluate_split(model: torch.nn.Module, split: pdata.Split, batch_size: int =
 
 
 def cost_groups() -> dict[str, frozenset[int]]:
-    """The groups the cost map cares about, from the default cost profile."""
-    profile = get_profile("default")
-    return {"unreliable": profile.unreliable_classes}
+    """The groups the cost map cares about: the paper's unreliable classes."""
+    return {"unreliable": DEFAULT_UNRELIABLE}
 
 
 def _progress(epoch: int, epochs: int, step: int, steps: int, loss: float, rate_s: float) -> None:

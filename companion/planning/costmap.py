@@ -14,7 +14,6 @@ Every function here is pure: inputs are never modified, a new map is returned.
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -24,64 +23,13 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core.camera_model import CameraModel, Pose, ground_intersections
+from companion.core.grid import GridSpec as GridSpec  # re-exported: the planner's grid type
+from companion.core.grid import cell_index
 from companion.errors import ConfigError
 from companion.planning.costs import CostProfile
 
 F32 = npt.NDArray[np.float32]
 BoolGrid = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class GridSpec:
-    """A north-east grid. Cell (i, j): i counts north, j east, from the south-west corner."""
-
-    origin_north_m: float
-    origin_east_m: float
-    resolution_m: float
-    rows: int
-    cols: int
-
-    def __post_init__(self) -> None:
-        if not self.resolution_m > 0:
-            raise ConfigError("grid.resolution_m", "must be > 0")
-        if self.rows < 2 or self.cols < 2:
-            raise ConfigError("grid.rows/cols", "must be >= 2")
-
-    @classmethod
-    def covering(
-        cls,
-        north_m: float,
-        east_m: float,
-        size_north_m: float,
-        size_east_m: float,
-        resolution_m: float,
-    ) -> GridSpec:
-        return cls(
-            north_m,
-            east_m,
-            resolution_m,
-            max(2, math.ceil(size_north_m / resolution_m)),
-            max(2, math.ceil(size_east_m / resolution_m)),
-        )
-
-    def cells(
-        self, north_m: npt.ArrayLike, east_m: npt.ArrayLike
-    ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], BoolGrid]:
-        """Cell indices (i, j) of points and whether they fall inside the grid."""
-        i = np.floor((np.asarray(north_m) - self.origin_north_m) / self.resolution_m).astype(
-            np.intp
-        )
-        j = np.floor((np.asarray(east_m) - self.origin_east_m) / self.resolution_m).astype(np.intp)
-        inside = (i >= 0) & (i < self.rows) & (j >= 0) & (j < self.cols)
-        return i, j, inside
-
-    def centre(
-        self, i: npt.ArrayLike, j: npt.ArrayLike
-    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """Map coordinates (north, east) of cell centres."""
-        n = self.origin_north_m + (np.asarray(i, dtype=np.float64) + 0.5) * self.resolution_m
-        e = self.origin_east_m + (np.asarray(j, dtype=np.float64) + 0.5) * self.resolution_m
-        return n, e
 
 
 @dataclass(frozen=True)
@@ -94,8 +42,13 @@ class CostMapConfig:
         half_life_s: evidence half-life; None keeps evidence for ever.
         pixel_stride: project every n-th pixel in each direction.
         max_range_m: ignore ground farther than this from the camera.
-        inflation_m: safety radius added around obstacles.
+        inflation_m: the one inflation radius, metres: the vehicle's radius plus a
+            safety margin. Cells nearer an obstacle than this are blocked for the
+            global planner, and the local planner rejects rollouts that enter them
+            (the same number for both, carried by :class:`PlanningMap`).
         shadow_cost: cost given to ground in the GPS shadow of shadow classes.
+        obstacle_height_margin_m: structures taller than the flight altitude minus
+            this margin, metres, are obstacles (see :func:`height_obstacles`).
     """
 
     prior_cost: float = 0.5
@@ -105,6 +58,7 @@ class CostMapConfig:
     max_range_m: float = 150.0
     inflation_m: float = 2.0
     shadow_cost: float = 0.9
+    obstacle_height_margin_m: float = 5.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.prior_cost <= 1:
@@ -117,6 +71,8 @@ class CostMapConfig:
             raise ConfigError("costmap.pixel_stride", "must be >= 1")
         if self.inflation_m < 0:
             raise ConfigError("costmap.inflation_m", "must be >= 0")
+        if self.obstacle_height_margin_m < 0:
+            raise ConfigError("costmap.obstacle_height_margin_m", "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -162,8 +118,7 @@ def empty_costmap(grid: GridSpec, static_obstacles: BoolGrid | None = None) -> C
 def polygon_mask(grid: GridSpec, polygon_ne_m: npt.ArrayLike) -> BoolGrid:
     """Cells whose centre lies inside a (north, east) polygon."""
     pts = np.asarray(polygon_ne_m, dtype=np.float64)
-    cols = (pts[:, 1] - grid.origin_east_m) / grid.resolution_m - 0.5
-    rows = (pts[:, 0] - grid.origin_north_m) / grid.resolution_m - 0.5
+    rows, cols = grid.continuous(pts[:, 0], pts[:, 1])
     canvas = np.zeros((grid.rows, grid.cols), np.uint8)
     poly = np.round(np.column_stack([cols, rows]) * 16).astype(np.int32)
     cv2.fillPoly(canvas, [poly], 1, lineType=cv2.LINE_8, shift=4)
@@ -248,12 +203,18 @@ def integrate(
 
 @dataclass(frozen=True)
 class PlanningMap:
-    """What the planners read: cost (0..1), obstacles and clearance (metres), per cell."""
+    """What the planners read: cost (0..1), obstacles and clearance (metres), per cell.
+
+    ``obstacles`` is already inflated by ``inflation_m`` (metres); ``clearance_m``
+    is the distance to the nearest raw obstacle, so a point is inside the
+    inflated zone exactly when its clearance is below ``inflation_m``.
+    """
 
     grid: GridSpec
     cost: F32
     obstacles: BoolGrid
     clearance_m: F32
+    inflation_m: float = 0.0
 
     def __post_init__(self) -> None:
         for arr in (self.cost, self.obstacles, self.clearance_m):
@@ -281,11 +242,10 @@ def sample_clearance_cost(
 ) -> tuple[F32, F32]:
     """Clearance (m) and cost at points of any shape, off-map = (0, 1), in one gather."""
     g = pmap.grid
-    inv = 1.0 / g.resolution_m
-    # +1 shifts into the padded frame, where truncation equals floor for every
-    # index that can land inside; clip sends everything else to the border.
-    i = np.clip(((north_m - g.origin_north_m) * inv + 1.0).astype(np.intp), 0, g.rows + 1)
-    j = np.clip(((east_m - g.origin_east_m) * inv + 1.0).astype(np.intp), 0, g.cols + 1)
+    # The grid's own cell lookup, +1 into the padded frame; clip sends everything
+    # off the map to the border, which holds the off-map values.
+    i = np.clip(cell_index(north_m, g.origin_north_m, g.resolution_m) + 1, 0, g.rows + 1)
+    j = np.clip(cell_index(east_m, g.origin_east_m, g.resolution_m) + 1, 0, g.cols + 1)
     flat = i * (g.cols + 2) + j
     layers = pmap.padded_layers.reshape(2, -1)
     return layers[0].take(flat), layers[1].take(flat)
@@ -315,7 +275,28 @@ def planning_map_from_cost(
         out = np.where(near, np.maximum(out, config.shadow_cost), out).astype(np.float32)
     clearance = _distance_to(obstacles, grid.resolution_m)
     blocked = obstacles | (clearance < config.inflation_m)
-    return PlanningMap(grid, out, blocked, clearance)
+    return PlanningMap(grid, out, blocked, clearance, config.inflation_m)
+
+
+def height_obstacles(
+    heights_m: npt.NDArray[np.floating], altitude_m: float, config: CostMapConfig
+) -> BoolGrid:
+    """Cells whose structure reaches within ``obstacle_height_margin_m`` of the flight
+    altitude (heights and altitude in metres above ground): the vehicle cannot fly
+    over them, whatever their class or cost."""
+    return np.asarray(heights_m > altitude_m - config.obstacle_height_margin_m, dtype=bool)
+
+
+def map_changed_fraction(old: PlanningMap, new: PlanningMap, cost_tolerance: float = 0.05) -> float:
+    """Share of cells (0..1) whose cost moved by more than ``cost_tolerance`` or whose
+    obstacle flag flipped between two maps; 1.0 when the grids differ (a rolling
+    window moved: everything the global planner knew is stale)."""
+    if old is new:
+        return 0.0
+    if old.grid != new.grid:
+        return 1.0
+    changed = (np.abs(old.cost - new.cost) > cost_tolerance) | (old.obstacles != new.obstacles)
+    return float(changed.mean())
 
 
 def to_planning_map(cmap: CostMap, profile: CostProfile, config: CostMapConfig) -> PlanningMap:

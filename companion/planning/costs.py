@@ -14,16 +14,23 @@ each surface at 20-40 m:
 
 ``paper-literal`` keeps the paper's placeholder (label index / 22) for
 comparison: label order says nothing about localisation quality.
+
+What counts as unreliable ground, and how far a GPS shadow reaches, is not
+restated here: the profiles take both from :mod:`companion.core.reliability`,
+the same definition the site maps are written from. Where the planner is
+given a site map, the map's own ``gps_shadow`` settings replace a profile's
+reach (the site map describes the site; a profile only stands in for it).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.reliability import DEFAULT_UNRELIABLE, SITES
 from companion.core.taxonomy import INDEX, NAMES, NUM_CLASSES
 from companion.errors import ConfigError
 
@@ -65,9 +72,10 @@ class CostProfile:
             (at flight altitude: e.g. tall structures).
         shadow_classes: class indices whose cost is spread around them by
             ``shadow_radius_m`` (GPS shadow of high-rise buildings).
-        shadow_radius_m: reach of that spread, metres.
-        unreliable_classes: what counts as unreliable ground when scoring a
-            flight (U-D), independent of the costs.
+        shadow_radius_m: reach of that spread, metres, where no site map gives one.
+        unreliable_classes: what counts as unreliable ground (the cost groups
+            segmentation is scored on), independent of the costs; from
+            :mod:`companion.core.reliability`.
     """
 
     name: str
@@ -75,7 +83,7 @@ class CostProfile:
     obstacle_classes: frozenset[int] = frozenset()
     shadow_classes: frozenset[int] = frozenset()
     shadow_radius_m: float = 0.0
-    unreliable_classes: frozenset[int] = field(default_factory=frozenset)
+    unreliable_classes: frozenset[int] = DEFAULT_UNRELIABLE
 
     def __post_init__(self) -> None:
         costs = np.array(self.costs, dtype=np.float64).reshape(-1)
@@ -100,9 +108,10 @@ class CostProfile:
         obstacle: tuple[str, ...] = (),
         shadow: tuple[str, ...] = (),
         shadow_radius_m: float = 0.0,
-        unreliable: tuple[str, ...] = (),
+        unreliable_classes: frozenset[int] = DEFAULT_UNRELIABLE,
     ) -> CostProfile:
-        unknown = (set(costs) | set(obstacle) | set(shadow) | set(unreliable)) - set(INDEX)
+        """A profile from class names; classes not in ``costs`` keep their default cost."""
+        unknown = (set(costs) | set(obstacle) | set(shadow)) - set(INDEX)
         if unknown:
             raise ConfigError(f"cost_profile.{name}", f"unknown classes {sorted(unknown)}")
         table = np.array([costs.get(n, DEFAULT_COSTS[n]) for n in NAMES])
@@ -112,7 +121,7 @@ class CostProfile:
             frozenset(INDEX[n] for n in obstacle),
             frozenset(INDEX[n] for n in shadow),
             shadow_radius_m,
-            frozenset(INDEX[n] for n in unreliable),
+            unreliable_classes,
         )
 
     def cost_of(self, labels: npt.NDArray[np.integer]) -> npt.NDArray[np.float64]:
@@ -120,27 +129,24 @@ class CostProfile:
         return np.asarray(self.costs[np.clip(labels, 0, NUM_CLASSES - 1)], dtype=np.float64)
 
 
-_BAXALL_UNRELIABLE = ("paved-area", "car")
-_SINGAPORE_UNRELIABLE = ("paved-area", "water", "pool")
-
 PROFILES: dict[str, CostProfile] = {
-    "default": CostProfile.from_names(
-        "default", DEFAULT_COSTS, unreliable=("paved-area", "car", "water", "pool")
-    ),
+    "default": CostProfile.from_names("default", DEFAULT_COSTS),
     "baxall": CostProfile.from_names(
-        "baxall", {**DEFAULT_COSTS, "paved-area": 0.9, "car": 1.0}, unreliable=_BAXALL_UNRELIABLE
+        "baxall",
+        {**DEFAULT_COSTS, "paved-area": 0.9, "car": 1.0},
+        unreliable_classes=SITES["baxall"].unreliable_classes,
     ),
     "singapore": CostProfile.from_names(
         "singapore",
         {**DEFAULT_COSTS, "roof": 0.9},
         shadow=("roof",),
-        shadow_radius_m=25.0,
-        unreliable=_SINGAPORE_UNRELIABLE,
+        shadow_radius_m=SITES["singapore"].gps_shadow_radius_m,
+        unreliable_classes=SITES["singapore"].unreliable_classes,
     ),
     "paper-literal": CostProfile(
         "paper-literal",
         np.arange(NUM_CLASSES) / (NUM_CLASSES - 1),
-        unreliable_classes=frozenset(INDEX[n] for n in ("paved-area", "car", "water", "pool")),
+        unreliable_classes=DEFAULT_UNRELIABLE,
     ),
 }
 

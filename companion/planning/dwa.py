@@ -7,17 +7,16 @@ One planning cycle, every step its own function:
 1. :func:`dynamic_window` – the (v, w) reachable within one control period;
 2. :func:`sample_controls` – an even grid of (v, w) over that window;
 3. :func:`rollout` – every sample's trajectory over the horizon, at once;
-4. :func:`score` – the terms, each normalised to [0, 1]:
-   heading H (facing the target at the end), clearance D (distance to the
-   nearest obstacle), velocity V (v / v_max), and the paper's semantic term
-   C = (v / v_max) sum_k exp(-0.2 t_k) f(x_k, y_k) / sum_k exp(-0.2 t_k), the
-   discounted cost met along the trajectory, in proportion to the ground it covers
-   (an average alone would make hovering the cheapest way to avoid cost);
-5. :func:`choose` – G = a H + b D + c V - e C over the admissible samples
-   (no collision, able to brake before an obstacle). The paper writes + e C;
-   C is a cost, so it counts against a trajectory. e = 0 is plain DWA.
+4. :func:`score` – the critics of the configured objective
+   (:mod:`companion.planning.critics`), each over all rollouts at once, lower
+   is better, ``inf`` rejects;
+5. :func:`choose` – the admissible sample with the lowest weighted sum; the
+   decision records every critic's weighted score for the top candidates and,
+   when nothing is admissible, how many samples each critic rejected.
 
-:func:`plan` runs the cycle. Pure functions, no state between calls.
+:func:`plan` runs the cycle. Pure functions, no state between calls. Plain
+DWA (the paper's baseline) is the same planner with the semantic critic off
+(:attr:`DwaConfig.plain`).
 """
 
 from __future__ import annotations
@@ -29,14 +28,27 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.errors import ConfigError
+from companion.planning import critics as critic_mod
 from companion.planning.costmap import PlanningMap, sample_clearance_cost
+from companion.planning.critics import OBJECTIVES, CriticInputs, CriticWeights
+from companion.planning.global_planner import CostToGo
 
 Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class DwaConfig:
-    """Planner limits and weights. Angles in radians; times in seconds."""
+    """Planner limits and the objective. Angles in radians, times in seconds.
+
+    Attributes:
+        objective: ``progress`` (default) or ``paper`` (:data:`critics.OBJECTIVES`).
+        weights: per-critic weights; None takes the objective's.
+        discount_per_s: the 0.2 of e^{-0.2 t} in the semantic critics, 1/s.
+        goal_exempt_m: ground within this of the goal adds no exposure, metres.
+        clearance_cap_m: clearance beyond this scores as free, metres.
+        clearance_slack_m: tolerance of the inflated-zone test, metres.
+        top_k: candidates recorded in the decision.
+    """
 
     max_speed_m_s: float = 4.0
     min_speed_m_s: float = 0.0
@@ -46,13 +58,12 @@ class DwaConfig:
     dt_s: float = 0.1
     horizon_steps: int = 30
     samples: int = 1000
-    heading_weight: float = 1.0
-    clearance_weight: float = 0.2
-    velocity_weight: float = 0.6
-    semantic_weight: float = 0.6
+    objective: str = "progress"
+    weights: CriticWeights | None = None
     discount_per_s: float = 0.2
-    robot_radius_m: float = 1.0
+    goal_exempt_m: float = 8.0
     clearance_cap_m: float = 10.0
+    clearance_slack_m: float = 0.25
     top_k: int = 5
 
     def __post_init__(self) -> None:
@@ -73,21 +84,29 @@ class DwaConfig:
             raise ConfigError("dwa.horizon_steps", "must be >= 2")
         if self.samples < 9:
             raise ConfigError("dwa.samples", "must be >= 9")
-        for name in (
-            "heading_weight",
-            "clearance_weight",
-            "velocity_weight",
-            "semantic_weight",
-            "discount_per_s",
-            "robot_radius_m",
-        ):
+        if self.objective not in OBJECTIVES:
+            raise ConfigError("dwa.objective", f"must be one of {', '.join(OBJECTIVES)}")
+        for name in ("discount_per_s", "goal_exempt_m", "clearance_slack_m"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"dwa.{name}", "must be >= 0")
+        if self.weights is None:
+            object.__setattr__(self, "weights", OBJECTIVES[self.objective])
+
+    @property
+    def critic_weights(self) -> CriticWeights:
+        """The weights in force (the objective's unless overridden)."""
+        assert self.weights is not None  # set in __post_init__
+        return self.weights
 
     @property
     def plain(self) -> DwaConfig:
-        """The paper's baseline: the same planner without the semantic term."""
-        return replace(self, semantic_weight=0.0)
+        """The paper's baseline: the same planner without its semantic critic."""
+        return replace(self, weights=replace(self.critic_weights, exposure=0.0, paper_cost=0.0))
+
+    @property
+    def without_exposure(self) -> DwaConfig:
+        """The same critics with exposure off (a recovery that commits to a crossing)."""
+        return self.plain
 
 
 @dataclass(frozen=True)
@@ -122,28 +141,22 @@ class Rollouts:
 
 @dataclass(frozen=True)
 class Scores:
-    """Per-sample terms, each in [0, 1], the objective and admissibility (N,)."""
+    """Per-critic weighted scores (name -> (N,), inf = rejected), their sum and admissibility."""
 
-    heading: Array
-    clearance: Array
-    velocity: Array
-    semantic: Array
+    by_critic: dict[str, Array]
     objective: Array
     admissible: npt.NDArray[np.bool_]
-    collides: npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """One scored sample, for the flight log."""
+    """One scored sample, for the flight log: its command, total and per-critic scores
+    (weighted, lower is better)."""
 
     speed_m_s: float
     yawrate_rad_s: float
     objective: float
-    heading: float
-    clearance: float
-    velocity: float
-    semantic: float
+    scores: dict[str, float]
 
 
 @dataclass(frozen=True)
@@ -152,7 +165,9 @@ class DwaResult:
 
     ``trajectory_ne_m`` is the chosen rollout (T, 2); ``best`` the top
     candidates by objective; ``reason`` is None when a sample was admissible,
-    else why the vehicle is told to stop.
+    else why the vehicle is told to stop, and ``rejected_by`` counts, per
+    critic, the samples it rejected (as Nav2's "no valid trajectories").
+    ``exposure_cost_s`` is the chosen rollout's discounted cost-seconds.
     """
 
     speed_m_s: float
@@ -163,8 +178,8 @@ class DwaResult:
     samples: int
     admissible: int
     reason: str | None = None
-    semantic_cost: float = 0.0
-    extras: dict[str, float] = field(default_factory=dict)
+    exposure_cost_s: float = 0.0
+    rejected_by: dict[str, int] = field(default_factory=dict)
 
 
 def dynamic_window(state: DwaState, cfg: DwaConfig, speed_cap_m_s: float | None = None) -> Window:
@@ -211,70 +226,72 @@ def rollout(state: DwaState, speed_m_s: Array, yawrate_rad_s: Array, cfg: DwaCon
     return Rollouts(speed_m_s, yawrate_rad_s, positions, yaw_w[which], t)
 
 
-def score(
-    rolls: Rollouts, pmap: PlanningMap, target_ne_m: tuple[float, float], cfg: DwaConfig
-) -> Scores:
-    """All terms for all samples (see the module docstring)."""
+def gather(
+    state: DwaState,
+    rolls: Rollouts,
+    pmap: PlanningMap,
+    target_ne_m: tuple[float, float],
+    goal_ne_m: tuple[float, float],
+    field: CostToGo | None,
+) -> CriticInputs:
+    """The critics' inputs: clearance and cost at every rollout point in one gather."""
     pos = rolls.positions_ne_m
-    final = pos[:, -1, :]
-    clearance_all, cost = sample_clearance_cost(pmap, pos[..., 0], pos[..., 1])
-    bearing = np.arctan2(target_ne_m[1] - final[:, 1], target_ne_m[0] - final[:, 0])
-    err = np.abs(
-        np.arctan2(np.sin(bearing - rolls.yaw_rad[:, -1]), np.cos(bearing - rolls.yaw_rad[:, -1]))
+    clearance_m, cost = sample_clearance_cost(pmap, pos[..., 0], pos[..., 1])
+    here_clear, _ = sample_clearance_cost(pmap, np.array([state.north_m]), np.array([state.east_m]))
+    return CriticInputs(
+        state,
+        target_ne_m,
+        goal_ne_m,
+        field,
+        clearance_m,
+        cost,
+        float(here_clear[0]),
+        pmap.inflation_m,
     )
-    heading = 1.0 - err / math.pi
 
-    clearance_m = clearance_all.min(axis=1).astype(np.float64)
-    collides = clearance_m < cfg.robot_radius_m
-    # Admissible (Fox et al.): the vehicle can still brake before the obstacle.
-    room_m = np.maximum(clearance_m - cfg.robot_radius_m, 0.0)
-    can_brake = rolls.speed_m_s <= np.sqrt(2.0 * cfg.max_accel_m_s2 * room_m) + 1e-9
-    admissible = ~collides & can_brake
-    clearance = np.minimum(clearance_m, cfg.clearance_cap_m) / cfg.clearance_cap_m
 
-    velocity = rolls.speed_m_s / cfg.max_speed_m_s
-    discount = np.exp(-cfg.discount_per_s * rolls.times_s)
-    # Cost met along the trajectory: discounted mean cost times the ground covered
-    # (v / v_max), so that hovering in place is not the cheapest way to avoid cost.
-    mean_cost = (cost @ (discount / discount.sum()).astype(np.float32)).astype(np.float64)
-    semantic = mean_cost * velocity
-
-    objective = (
-        cfg.heading_weight * heading
-        + cfg.clearance_weight * clearance
-        + cfg.velocity_weight * velocity
-        - cfg.semantic_weight * semantic
-    )
-    return Scores(heading, clearance, velocity, semantic, objective, admissible, collides)
+def score(rolls: Rollouts, inputs: CriticInputs, cfg: DwaConfig) -> Scores:
+    """Every active critic over all rollouts, weighted; their sum (see the module docstring)."""
+    by_critic: dict[str, Array] = {}
+    total = np.zeros(len(rolls.speed_m_s))
+    for name, weight in cfg.critic_weights.active():
+        raw = critic_mod.CRITICS[name](rolls, inputs, cfg)
+        # inf * 0 would be nan: a rejecting critic at weight 0 still rejects.
+        weighted = np.where(np.isinf(raw), np.inf, 0.0) if weight == 0 else raw * weight
+        by_critic[name] = weighted
+        total += weighted
+    return Scores(by_critic, total, np.isfinite(total))
 
 
 def choose(rolls: Rollouts, scores: Scores, cfg: DwaConfig) -> DwaResult:
-    """The admissible sample with the highest objective; a stop if there is none."""
+    """The admissible sample with the lowest objective; a stop if there is none."""
     n = len(scores.objective)
     n_ok = int(scores.admissible.sum())
-    masked = np.where(scores.admissible, scores.objective, -np.inf)
-    order = np.argsort(-masked, kind="stable")[: cfg.top_k]
+    order = np.argsort(scores.objective, kind="stable")[: cfg.top_k]
     best = tuple(
         Candidate(
             float(rolls.speed_m_s[k]),
             float(rolls.yawrate_rad_s[k]),
             float(scores.objective[k]),
-            float(scores.heading[k]),
-            float(scores.clearance[k]),
-            float(scores.velocity[k]),
-            float(scores.semantic[k]),
+            {name: float(v[k]) for name, v in scores.by_critic.items()},
         )
         for k in order
         if scores.admissible[k]
     )
+    exposure = scores.by_critic.get("exposure")
     if n_ok == 0:
-        collide = int(scores.collides.sum())
-        reason = (
-            f"no admissible trajectory out of {n}: {collide} collide, "
-            f"{n - collide} cannot brake in time"
+        rejected = {
+            name: int(np.isinf(v).sum())
+            for name, v in scores.by_critic.items()
+            if np.isinf(v).any()
+        }
+        what = ", ".join(f"{name} rejected {count}" for name, count in rejected.items())
+        reason = f"no admissible trajectory out of {n}: {what}"
+        return DwaResult(
+            0.0, 0.0, -1, rolls.positions_ne_m[0, :1].copy(), best, n, 0, reason, 0.0, rejected
         )
-        return DwaResult(0.0, 0.0, -1, rolls.positions_ne_m[0, :1].copy(), best, n, 0, reason)
     k = int(order[0])
+    weight = cfg.critic_weights.exposure
     return DwaResult(
         float(rolls.speed_m_s[k]),
         float(rolls.yawrate_rad_s[k]),
@@ -284,7 +301,7 @@ def choose(rolls: Rollouts, scores: Scores, cfg: DwaConfig) -> DwaResult:
         n,
         n_ok,
         None,
-        float(scores.semantic[k]),
+        float(exposure[k]) / weight if exposure is not None and weight > 0 else 0.0,
     )
 
 
@@ -295,12 +312,18 @@ def plan(
     cfg: DwaConfig,
     samples: int | None = None,
     arrive: bool = False,
+    goal_ne_m: tuple[float, float] | None = None,
+    field: CostToGo | None = None,
 ) -> DwaResult:
-    """One DWA cycle toward ``target_ne_m``.
+    """One DWA cycle toward ``target_ne_m`` (metres).
 
-    ``samples`` overrides the configured count (the budget controller uses it);
-    ``arrive`` caps speed so that the vehicle can stop at the target.
+    ``goal_ne_m`` is the mission's goal (default: the target), which the
+    progress critic measures against when there is no ``field`` (the global
+    planner's cost-to-go); ``samples`` overrides the configured count (the
+    budget controller uses it); ``arrive`` caps speed so that the vehicle can
+    stop at the target.
     """
+    goal = target_ne_m if goal_ne_m is None else goal_ne_m
     cap = None
     if arrive:
         dist = math.hypot(target_ne_m[0] - state.north_m, target_ne_m[1] - state.east_m)
@@ -308,7 +331,8 @@ def plan(
     window = dynamic_window(state, cfg, cap)
     v, w = sample_controls(window, samples or cfg.samples)
     rolls = rollout(state, v, w, cfg)
-    return choose(rolls, score(rolls, pmap, target_ne_m, cfg), cfg)
+    inputs = gather(state, rolls, pmap, target_ne_m, goal, field)
+    return choose(rolls, score(rolls, inputs, cfg), cfg)
 
 
 def adapt_samples(

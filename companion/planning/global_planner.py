@@ -1,165 +1,221 @@
-"""Global planner: A* over the cost map, then line-of-sight smoothing.
+"""Global planner: one Dijkstra from the goal over the whole (coarsened) cost map.
 
-Step cost between neighbouring cells is length x (1 + k * mean cost of the
-two cells); obstacle cells are impassable. The search runs on a coarsened
-copy of the planning map (``cell_m``) so that a replan fits well inside a
-second on a companion board.
+The search is scikit-image's compiled ``MCP_Geometric`` run once from the
+goal: it gives every cell's cost-to-go, so one search serves both the path
+from wherever the vehicle is (a traceback, no new search) and the progress
+field the local planner's progress critic descends
+(:mod:`companion.planning.critics`).
+
+Cost of a metre through a cell = 1 + k * cost (k = ``cost_weight``, cost
+0..1 from the map); a move between neighbours costs its length times the
+mean of the two cells' costs per metre (8-connected). Obstacle cells
+(already inflated by the map's one inflation radius) are impassable. The
+search runs on blocks of ``cell_m`` (mean cost, any obstacle), so that a
+replan on a 400 m map stays within 20 ms (``bench/bench_global_planner.py``).
+
+Replanning is needed only when the map changes (the field covers the whole
+map, so the vehicle moving never invalidates it): :func:`should_replan`
+compares :func:`companion.planning.costmap.map_changed_fraction` with a share.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
+from skimage.graph import MCP_Geometric
 
 from companion.errors import ConfigError
-from companion.planning.costmap import GridSpec, PlanningMap, sample
+from companion.planning.costmap import GridSpec, PlanningMap
 
 Array = npt.NDArray[np.float64]
-
-_NEIGHBOURS = (
-    (1, 0, 1.0),
-    (-1, 0, 1.0),
-    (0, 1, 1.0),
-    (0, -1, 1.0),
-    (1, 1, math.sqrt(2)),
-    (1, -1, math.sqrt(2)),
-    (-1, 1, math.sqrt(2)),
-    (-1, -1, math.sqrt(2)),
-)
 
 
 @dataclass(frozen=True)
 class GlobalConfig:
-    """Attributes: cost weight k, search cell size m, replan period s, change threshold,
-    lookahead distance m, and the margin (m) by which high cost is widened for the
-    search so that the path keeps clear of it and the local planner can follow."""
+    """Attributes:
+    cost_weight: k in cost per metre = 1 + k * cost (dimensionless).
+    cell_m: the finest search cell, metres (rounded to a multiple of the map's cells).
+    max_cells: coarser cells where the map would otherwise have more search cells
+        than this (keeps a replan on a 400 m map at 0.5 m within 20 ms: 200 x 200).
+    replan_change: replan when this share (0..1) of the map's cells changed.
+    replan_period_s: also replan this often, seconds (None: only on change).
+    lookahead_m: how far along the path the heading critic's target lies, metres.
+    cost_margin_m: each cell's cost is raised to the highest within this distance,
+        metres, before the search, so that the path and the field keep this far off
+        costly ground and the local planner's tracking error does not cut into it.
+    """
 
-    cost_weight: float = 4.0
-    cell_m: float = 2.0
-    replan_period_s: float = 1.0
+    cost_weight: float = 20.0
+    cell_m: float = 1.0
+    max_cells: int = 40_000
     replan_change: float = 0.02
+    replan_period_s: float | None = None
     lookahead_m: float = 8.0
-    cost_margin_m: float = 4.0
+    cost_margin_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.cost_weight < 0:
             raise ConfigError("global.cost_weight", "must be >= 0")
-        if not self.cell_m > 0 or not self.replan_period_s > 0 or not self.lookahead_m > 0:
-            raise ConfigError("global.cell_m/replan_period_s/lookahead_m", "must be > 0")
+        if not self.cell_m > 0 or not self.lookahead_m > 0:
+            raise ConfigError("global.cell_m/lookahead_m", "must be > 0")
+        if self.replan_period_s is not None and not self.replan_period_s > 0:
+            raise ConfigError("global.replan_period_s", "must be > 0 or None")
+        if not 0 < self.replan_change <= 1:
+            raise ConfigError("global.replan_change", "must be in (0, 1]")
+        if self.cost_margin_m < 0:
+            raise ConfigError("global.cost_margin_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class CostToGo:
+    """The cost-to-go field of one search, cost-metres to the goal per coarse cell.
+
+    ``field_m`` is finite everywhere: cells the search could not reach (obstacles,
+    enclosed pockets) hold their nearest reachable cell's value plus the distance
+    to it at the highest cost per metre, so the field keeps rising into obstacles
+    and the progress critic never meets an infinity. ``reachable`` marks the cells
+    the search did reach. ``k`` is the cost weight it was computed with.
+    """
+
+    grid: GridSpec
+    field_m: Array
+    reachable: npt.NDArray[np.bool_]
+    goal_ne_m: tuple[float, float]
+    k: float
+    search: Any  # the MCP object, for tracebacks from any start
+
+    def at(self, north_m: npt.ArrayLike, east_m: npt.ArrayLike) -> Array:
+        """Cost-to-go (cost-metres) at points of any shape: bilinear between cell
+        centres, clamped at the map's edge, and never below the straight-line
+        distance to the goal (within a cell of the goal the field is flat)."""
+        g = self.grid
+        n = np.asarray(north_m, dtype=np.float64)
+        e = np.asarray(east_m, dtype=np.float64)
+        u = np.clip((n - g.origin_north_m) / g.resolution_m - 0.5, 0.0, g.rows - 1.0)
+        v = np.clip((e - g.origin_east_m) / g.resolution_m - 0.5, 0.0, g.cols - 1.0)
+        i0 = np.minimum(u.astype(np.intp), g.rows - 2)
+        j0 = np.minimum(v.astype(np.intp), g.cols - 2)
+        fu, fv = u - i0, v - j0
+        f = self.field_m
+        top = f[i0, j0] * (1 - fv) + f[i0, j0 + 1] * fv
+        bottom = f[i0 + 1, j0] * (1 - fv) + f[i0 + 1, j0 + 1] * fv
+        value = top * (1 - fu) + bottom * fu
+        dist = np.hypot(n - self.goal_ne_m[0], e - self.goal_ne_m[1])
+        return np.asarray(np.maximum(value, dist), dtype=np.float64)
 
 
 @dataclass(frozen=True)
 class GlobalPath:
-    """Waypoints (M, 2 north/east) from start to goal; ``cost`` is the A* path cost."""
+    """Waypoints (M, 2 north/east, metres) from start to goal; ``cost`` in cost-metres."""
 
     waypoints_ne_m: Array
     cost: float
     found: bool
 
 
-def widen_cost(pmap: PlanningMap, margin_m: float) -> PlanningMap:
-    """The map with each cell's cost raised to the highest within ``margin_m``."""
-    r = round(margin_m / pmap.grid.resolution_m)
+def widen_cost(
+    cost: npt.NDArray[np.float32], resolution_m: float, margin_m: float
+) -> npt.NDArray[np.float32]:
+    """Each cell's cost raised to the highest within ``margin_m`` metres (a disc)."""
+    r = round(margin_m / resolution_m)
     if r < 1:
-        return pmap
+        return cost
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    wide = cv2.dilate(np.ascontiguousarray(pmap.cost), kernel, borderType=cv2.BORDER_REPLICATE)
-    return PlanningMap(pmap.grid, wide.astype(np.float32), pmap.obstacles, pmap.clearance_m)
+    wide = cv2.dilate(
+        np.ascontiguousarray(cost, np.float32), kernel, borderType=cv2.BORDER_REPLICATE
+    )
+    return np.asarray(wide, np.float32)
 
 
-def coarsen(pmap: PlanningMap, cell_m: float) -> tuple[GridSpec, Array, npt.NDArray[np.bool_]]:
-    """Mean cost and any-obstacle over blocks of ``cell_m``."""
-    f = max(1, round(cell_m / pmap.grid.resolution_m))
+def coarsen(
+    pmap: PlanningMap, cell_m: float, cost_margin_m: float = 0.0, max_cells: int | None = None
+) -> tuple[GridSpec, Array, npt.NDArray[np.bool_]]:
+    """Mean (widened) cost and any-obstacle over blocks of about ``cell_m`` metres, or
+    larger blocks where the map would have more than ``max_cells`` of them."""
     g = pmap.grid
-    rows, cols = g.rows // f, g.cols // f
-    cost = pmap.cost[: rows * f, : cols * f].reshape(rows, f, cols, f).mean(axis=(1, 3))
+    f = max(1, round(cell_m / g.resolution_m))
+    if max_cells is not None:
+        f = max(f, math.ceil(math.sqrt(g.rows * g.cols / max_cells)))
+    rows, cols = max(2, g.rows // f), max(2, g.cols // f)
+    if rows * f > g.rows or cols * f > g.cols:  # a map smaller than two blocks: no coarsening
+        f, rows, cols = 1, g.rows, g.cols
+    fine = widen_cost(pmap.cost, g.resolution_m, cost_margin_m)
+    cost = fine[: rows * f, : cols * f].reshape(rows, f, cols, f).mean(axis=(1, 3))
     blocked = pmap.obstacles[: rows * f, : cols * f].reshape(rows, f, cols, f).any(axis=(1, 3))
     grid = GridSpec(g.origin_north_m, g.origin_east_m, g.resolution_m * f, rows, cols)
     return grid, np.asarray(cost, np.float64), np.asarray(blocked, bool)
 
 
-def astar(
-    cost: Array,
-    blocked: npt.NDArray[np.bool_],
-    start: tuple[int, int],
-    goal: tuple[int, int],
+def search_from(
+    grid: GridSpec,
+    cost_per_m: Array,
+    goal_ne_m: tuple[float, float],
     k: float,
-) -> tuple[list[tuple[int, int]], float]:
-    """8-connected A*; returns cells from start to goal and the path cost ([] if none)."""
-    rows, cols = cost.shape
-    if blocked[goal] or blocked[start]:
-        return [], math.inf
-    floor = 1.0 + k * float(cost[~blocked].min()) if (~blocked).any() else 1.0
-
-    def h(c: tuple[int, int]) -> float:
-        return floor * math.hypot(c[0] - goal[0], c[1] - goal[1])
-
-    best = {start: 0.0}
-    parent: dict[tuple[int, int], tuple[int, int]] = {}
-    heap = [(h(start), 0.0, start)]
-    closed: set[tuple[int, int]] = set()
-    while heap:
-        _, g_cost, cell = heapq.heappop(heap)
-        if cell in closed:
-            continue
-        if cell == goal:
-            path = [cell]
-            while cell in parent:
-                cell = parent[cell]
-                path.append(cell)
-            return path[::-1], g_cost
-        closed.add(cell)
-        ci, cj = cell
-        c0 = cost[ci, cj]
-        for di, dj, length in _NEIGHBOURS:
-            ni, nj = ci + di, cj + dj
-            if not (0 <= ni < rows and 0 <= nj < cols) or blocked[ni, nj]:
-                continue
-            if di and dj and (blocked[ci + di, cj] or blocked[ci, cj + dj]):
-                continue  # no corner cutting past an obstacle
-            step = length * (1.0 + k * 0.5 * (c0 + cost[ni, nj]))
-            ng = g_cost + step
-            nxt = (ni, nj)
-            if ng < best.get(nxt, math.inf):
-                best[nxt] = ng
-                parent[nxt] = cell
-                heapq.heappush(heap, (ng + h(nxt), ng, nxt))
-    return [], math.inf
+) -> CostToGo | None:
+    """One Dijkstra from the goal over ``cost_per_m`` (inf = impassable), or None when
+    the goal lies off the grid or in an impassable cell."""
+    gi, gj, inside = grid.cells(goal_ne_m[0], goal_ne_m[1])
+    goal = (int(gi), int(gj))
+    if not bool(inside) or not math.isfinite(cost_per_m[goal]):
+        return None
+    mcp = MCP_Geometric(cost_per_m, fully_connected=True, sampling=(grid.resolution_m,) * 2)
+    cumulative, _ = mcp.find_costs([goal])
+    reachable = np.isfinite(cumulative)
+    field = np.asarray(cumulative, dtype=np.float64)
+    if not reachable.all():
+        # Fill each unreachable cell from its nearest reachable one, rising at the
+        # highest cost per metre, so that the field is finite and climbs into walls.
+        dist, (ii, jj) = ndimage.distance_transform_edt(
+            ~reachable, sampling=grid.resolution_m, return_indices=True
+        )
+        field = np.where(reachable, field, field[ii, jj] + dist * (1.0 + k))
+    return CostToGo(grid, field, reachable, goal_ne_m, k, mcp)
 
 
-def _segment_cost(pmap: PlanningMap, a: Array, b: Array, k: float) -> tuple[float, bool]:
-    length = float(np.hypot(*(b - a)))
-    n = max(2, int(length / (0.5 * pmap.grid.resolution_m)) + 1)
-    s = np.linspace(0.0, 1.0, n)
-    pts = a[None, :] + s[:, None] * (b - a)[None, :]
-    c = sample(pmap.grid, pmap.cost, pts[:, 0], pts[:, 1], 1.0)
-    hit = sample(pmap.grid, pmap.obstacles, pts[:, 0], pts[:, 1], 1.0)
-    return length * (1.0 + k * float(c.mean())), bool(hit.max() > 0.5)
+def cost_to_go(
+    pmap: PlanningMap, goal_ne_m: tuple[float, float], cfg: GlobalConfig
+) -> CostToGo | None:
+    """The field from one search from ``goal_ne_m`` over the coarsened map (None if the
+    goal is off the map or inside an obstacle)."""
+    grid, cost, blocked = coarsen(pmap, cfg.cell_m, cfg.cost_margin_m, cfg.max_cells)
+    per_m = np.where(blocked, np.inf, 1.0 + cfg.cost_weight * cost)
+    # The goal's own block may hold an inflated edge: the goal itself is where the
+    # operator wants to be, so its block stays passable unless it is all obstacle.
+    gi, gj, inside = grid.cells(goal_ne_m[0], goal_ne_m[1])
+    if bool(inside) and blocked[int(gi), int(gj)]:
+        ci, cj, c_in = pmap.grid.cells(goal_ne_m[0], goal_ne_m[1])
+        if bool(c_in) and not pmap.obstacles[int(ci), int(cj)]:
+            per_m[int(gi), int(gj)] = 1.0 + cfg.cost_weight * cost[int(gi), int(gj)]
+    return search_from(grid, per_m, goal_ne_m, cfg.cost_weight)
 
 
-def smooth(pmap: PlanningMap, points: Array, k: float) -> Array:
-    """Greedy line-of-sight shortcuts that cost no more than the path they replace."""
-    if len(points) <= 2:
-        return points
-    seg = [_segment_cost(pmap, points[i], points[i + 1], k)[0] for i in range(len(points) - 1)]
-    along = np.concatenate([[0.0], np.cumsum(seg)])
-    out = [points[0]]
-    i = 0
-    while i < len(points) - 1:
-        j = len(points) - 1
-        while j > i + 1:
-            c, hit = _segment_cost(pmap, points[i], points[j], k)
-            if not hit and c <= (along[j] - along[i]) * 1.01:
-                break
-            j -= 1
-        out.append(points[j])
-        i = j
-    return np.array(out)
+def path_from(ctg: CostToGo, start_ne_m: tuple[float, float]) -> GlobalPath:
+    """The minimum-cost path from ``start_ne_m`` to the goal, read off the search.
+
+    A start in an unreachable cell (the vehicle drifted into an inflated edge)
+    leaves through its nearest reachable cell.
+    """
+    g = ctg.grid
+    si, sj, inside = g.cells(start_ne_m[0], start_ne_m[1])
+    i = int(np.clip(si, 0, g.rows - 1))
+    j = int(np.clip(sj, 0, g.cols - 1))
+    if not ctg.reachable[i, j]:
+        if not ctg.reachable.any():
+            return GlobalPath(np.array([start_ne_m, ctg.goal_ne_m], float), math.inf, False)
+        ri, rj = np.nonzero(ctg.reachable)
+        k = int(np.argmin((ri - i) ** 2 + (rj - j) ** 2))
+        i, j = int(ri[k]), int(rj[k])
+    cells = np.asarray(ctg.search.traceback((i, j)), dtype=np.float64)[::-1]
+    n, e = g.centre(cells[:, 0], cells[:, 1])
+    pts = np.column_stack([n, e])
+    pts = np.vstack([np.asarray(start_ne_m, float)[None, :], pts[1:-1], [ctg.goal_ne_m]])
+    return GlobalPath(pts, float(ctg.field_m[i, j]), bool(inside))
 
 
 def plan_path(
@@ -167,30 +223,12 @@ def plan_path(
     start_ne_m: tuple[float, float],
     goal_ne_m: tuple[float, float],
     cfg: GlobalConfig,
-) -> GlobalPath:
-    """A* from start to goal on the widened, coarsened map, smoothed on the widened one."""
-    key = (cfg.cost_margin_m, cfg.cell_m)
-    cache = pmap.derived
-    if key not in cache:  # once per map: replans from new positions reuse it
-        wide = widen_cost(pmap, cfg.cost_margin_m)
-        cache[key] = (wide, *coarsen(wide, cfg.cell_m))
-    pmap, grid, cost, blocked = cache[key]
-    si, sj, s_in = grid.cells(start_ne_m[0], start_ne_m[1])
-    gi, gj, g_in = grid.cells(goal_ne_m[0], goal_ne_m[1])
-    if not (bool(s_in) and bool(g_in)):
-        return GlobalPath(np.array([start_ne_m, goal_ne_m], float), math.inf, False)
-    start, goal = (int(si), int(sj)), (int(gi), int(gj))
-    # The vehicle may sit in an inflated cell (drift); let it leave.
-    blocked = blocked.copy()
-    blocked[start] = False
-    cells, total = astar(cost, blocked, start, goal, cfg.cost_weight)
-    if not cells:
-        return GlobalPath(np.array([start_ne_m, goal_ne_m], float), math.inf, False)
-    n, e = grid.centre([c[0] for c in cells], [c[1] for c in cells])
-    pts = np.column_stack([n, e])
-    pts[0] = start_ne_m
-    pts[-1] = goal_ne_m
-    return GlobalPath(smooth(pmap, pts, cfg.cost_weight), total, True)
+) -> tuple[GlobalPath, CostToGo | None]:
+    """Search from the goal, then read the path from the start: (path, field)."""
+    ctg = cost_to_go(pmap, goal_ne_m, cfg)
+    if ctg is None:
+        return GlobalPath(np.array([start_ne_m, goal_ne_m], float), math.inf, False), None
+    return path_from(ctg, start_ne_m), ctg
 
 
 def lookahead_point(
@@ -202,28 +240,26 @@ def lookahead_point(
         return float(pts[0, 0]), float(pts[0, 1])
     a, b = pts[:-1], pts[1:]
     ab = b - a
-    seg_len2 = np.maximum((ab**2).sum(axis=1), 1e-12)
+    seg_len = np.hypot(ab[:, 0], ab[:, 1])
     p = np.asarray(here_ne_m, dtype=np.float64)
-    t = np.clip(((p - a) * ab).sum(axis=1) / seg_len2, 0.0, 1.0)
+    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum(seg_len**2, 1e-12), 0.0, 1.0)
     proj = a + t[:, None] * ab
     k = int(np.argmin(((proj - p) ** 2).sum(axis=1)))
-    remaining = lookahead_m
-    point = proj[k]
-    for idx in range(k, len(pts) - 1):
-        start = point if idx == k else pts[idx]
-        seg = pts[idx + 1] - start
-        length = float(np.hypot(*seg))
-        if length >= remaining:
-            q = start + seg * (remaining / max(length, 1e-12))
-            return float(q[0]), float(q[1])
-        remaining -= length
-    return float(pts[-1, 0]), float(pts[-1, 1])
+    # Distance along the path of every vertex, then one interpolation: no Python loop.
+    along = np.concatenate([[0.0], np.cumsum(seg_len)])
+    s = min(along[k] + t[k] * seg_len[k] + lookahead_m, along[-1])
+    n = float(np.interp(s, along, pts[:, 0]))
+    e = float(np.interp(s, along, pts[:, 1]))
+    return n, e
 
 
 def should_replan(
     last_plan_s: float | None, now_s: float, changed_fraction: float, cfg: GlobalConfig
 ) -> bool:
-    """Replan when there is no plan, the map changed enough, or a period has passed."""
+    """Replan when there is no plan, when more than ``replan_change`` of the map changed
+    since the last plan, or (if set) when ``replan_period_s`` has passed."""
     if last_plan_s is None:
         return True
-    return changed_fraction >= cfg.replan_change or now_s - last_plan_s >= cfg.replan_period_s
+    if changed_fraction > cfg.replan_change:
+        return True
+    return cfg.replan_period_s is not None and now_s - last_plan_s >= cfg.replan_period_s

@@ -1,10 +1,14 @@
+# Across the checked-in Baxall world (sitl_mock/worlds/baxall, 160 m square),
+# from home at world (10, 10) m to the far corner. Positions are metres north
+# and east of home; the fence keeps the vehicle over the mapped site.
 name: baxall-crossing
 altitude_m: 25.0
 cruise_m_s: 3.0
 planner: semantic-dwa
-cost_profile: default
-goal: {north_m: 150.0, east_m: 150.0}
+cost_profile: baxall
+goal: {north_m: 135.0, east_m: 135.0}
 goal_tolerance_m: 3.0
 geofence:
-  polygon: [[0, 0], [0, 200], [200, 200], [200, 0]]
+  polygon: [[-8, -8], [-8, 145], [145, 145], [145, -8]]
   max_altitude_m: 60.0
+end_action: land

@@ -16,7 +16,7 @@ from companion.errors import LinkError
 from companion.frame_source import MjpegCamera
 from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.drift import Placement
-from sitl_mock.dynamics import VehicleState
+from sitl_mock.dynamics import KinematicLimits, VehicleState
 
 pytestmark = [pytest.mark.integration]
 
@@ -30,6 +30,7 @@ async def serving(state: list[VehicleState], rate_hz: float = 20.0) -> AsyncIter
         CameraServerConfig(port=0, rate_hz=rate_hz, camera=CameraModel(320, 240)),
         Placement(load_world(BAXALL), 0.0, 0.0),
         lambda: (state[0], 1.0),
+        KinematicLimits().drag_per_s,
     )
     stop = asyncio.get_running_loop().create_future()
     async with asyncio.TaskGroup() as tg:
@@ -41,7 +42,7 @@ async def serving(state: list[VehicleState], rate_hz: float = 20.0) -> AsyncIter
             stop.set_result(None)
 
 
-async def test_frames_follow_the_pose_and_carry_the_truth() -> None:
+async def test_frames_follow_the_pose_and_carry_the_capture_time() -> None:
     state = [VehicleState(position_ned_m=(60.0, 60.0, -25.0), on_ground=False)]
     async with (
         serving(state) as server,
@@ -49,15 +50,19 @@ async def test_frames_follow_the_pose_and_carry_the_truth() -> None:
     ):
         first = await cam.next_frame()
         assert first.bgr.shape == (240, 320, 3)
-        assert first.pose_world is not None and first.pose_world.north_m == pytest.approx(60.0)
+        # The server's clock reads 1.0 vehicle seconds; the header carries it through.
+        assert first.capture_time_s == pytest.approx(1.0)
+        assert not hasattr(first, "pose_world")  # the mock's true pose is never read
         state[0] = VehicleState(position_ned_m=(100.0, 60.0, -25.0), on_ground=False)
+        moved = 0.0
         for _ in range(10):
             later = await cam.next_frame()
-            if later.pose_world is not None and later.pose_world.north_m > 90:
+            moved = float(np.mean(np.abs(later.bgr.astype(int) - first.bgr.astype(int))))
+            if moved > 10:
                 break
-        assert later.pose_world is not None and later.pose_world.north_m == pytest.approx(100.0)
         assert later.index is not None and first.index is not None and later.index > first.index
-        assert float(np.mean(np.abs(later.bgr.astype(int) - first.bgr.astype(int)))) > 10
+        # 40 m north at 25 m altitude: the view shows other ground.
+        assert moved > 10
 
 
 async def test_unreachable_or_wrong_streams_raise_link_error() -> None:

@@ -13,6 +13,7 @@ from pymavlink import mavutil
 
 from sitl_mock import Flavour, LinkSpec, VehicleConfig, VehicleThread
 from sitl_mock.modes import mode_by_name
+from sitl_mock.testing import QUICK_READY_S
 
 m = mavutil.mavlink
 
@@ -42,11 +43,25 @@ class Pilot:
         self.history: list[Any] = []  # every message received, in order
         hb = self.conn.wait_heartbeat(timeout=10)
         assert hb is not None, f"no heartbeat on {url}"
+        self.first_heartbeat = hb
         self.conn.target_system, self.conn.target_component = 1, 1
         self.autopilot = hb.autopilot
 
     def close(self) -> None:
         self.conn.close()
+
+    def ask_for_streams(self, rate_hz: int = 20) -> None:
+        """Ask for position, attitude and status, as a ground station must on ArduPilot.
+
+        A real ArduCopter streams none of them until asked (its SRn_* rates
+        default to 0); PX4 streams them anyway and takes the new rate.
+        """
+        for stream in (
+            m.MAV_DATA_STREAM_POSITION,
+            m.MAV_DATA_STREAM_EXTRA1,
+            m.MAV_DATA_STREAM_EXTENDED_STATUS,
+        ):
+            self.conn.mav.request_data_stream_send(1, 1, stream, rate_hz, 1)
 
     def pump(self, seconds: float = 0.0) -> list[Any]:
         """Read everything that arrives for ``seconds``; update :attr:`seen`."""
@@ -150,12 +165,23 @@ NAN = math.nan
 
 
 @contextlib.contextmanager
-def flying_mock(flavour: str, **config: object) -> Iterator[tuple[VehicleThread, Pilot]]:
+def flying_mock(
+    flavour: str, ask_for_streams: bool = True, **config: object
+) -> Iterator[tuple[VehicleThread, Pilot]]:
+    """A mock on a TCP link and a pilot connected to it (that asked for its telemetry).
+
+    Readiness is :data:`QUICK_READY_S` unless ``estimator_ready_s`` is given.
+    """
+    config.setdefault("estimator_ready_s", QUICK_READY_S)
     cfg = VehicleConfig(
-        flavour=Flavour(flavour), links=(LinkSpec("tcpin", "127.0.0.1", 0),), **config
-    )  # type: ignore[arg-type]
+        flavour=Flavour(flavour),
+        links=(LinkSpec("tcpin", "127.0.0.1", 0),),
+        **config,  # type: ignore[arg-type]
+    )
     with VehicleThread(cfg) as thread:
         pilot = Pilot(f"tcp:127.0.0.1:{thread.vehicle.bound_ports[0]}")
+        if ask_for_streams:
+            pilot.ask_for_streams()
         try:
             yield thread, pilot
         finally:

@@ -42,12 +42,16 @@ def test_video_capture_reads_a_changing_stream_while_flying() -> None:
         pilot.wait(lambda s: s.custom_mode == custom("px4", "OFFBOARD"), 3.0, "offboard", hover)
         _, first = _get(f"{base}/frame.jpg")
 
+        # The reader thread only records; an assert there would end the thread, not the test.
         frames: list[np.ndarray] = []
         read_s: list[float] = []
+        opened: list[bool] = []
 
         def read() -> None:
             cap = cv2.VideoCapture(f"{base}/stream.mjpg")
-            assert cap.isOpened()
+            opened.append(cap.isOpened())
+            if not opened[0]:
+                return
             t0 = time.monotonic()
             while time.monotonic() - t0 < 4.0:
                 ok, frame = cap.read()
@@ -64,6 +68,9 @@ def test_video_capture_reads_a_changing_stream_while_flying() -> None:
         meta, _ = _get(f"{base}/frame.json")
         last = json.loads(meta)
 
+    assert not reader.is_alive(), "the stream reader did not finish within 10 s"
+    assert opened == [True], "cv2.VideoCapture could not open the MJPEG stream"
+    assert len(read_s) == 1
     fps = len(frames) / read_s[0]
     assert fps >= 10.0, f"{fps:.1f} frames/s"
     assert frames[0].shape == (480, 640, 3)

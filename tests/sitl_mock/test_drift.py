@@ -10,7 +10,7 @@ import numpy as np
 
 from companion.core.camera_model import CameraModel
 from sitl_mock.drift import Placement, VisualDrift
-from sitl_mock.dynamics import VehicleState
+from sitl_mock.dynamics import KinematicLimits, VehicleState
 from sitl_mock.estimation import TruthLog, read_truth_log
 from tests.worlds import flat_world
 
@@ -80,9 +80,27 @@ def test_gps_shadow_degrades_the_claimed_accuracy() -> None:
     assert far.gps_eph_m == world.drift.gps_eph_m
 
 
+def test_the_view_tilts_with_the_configured_drag() -> None:
+    # 3 m west of the water/grass edge (east 50 m), flying east at 10 m/s, yaw 0: holding
+    # the speed against drag needs a roll to the right (right side down), which points
+    # the body-fixed camera west, onto the water.
+    truth = VehicleState(
+        position_ned_m=(50.0, 47.0, -15.0), velocity_ned_m_s=(0.0, 10.0, 0.0), on_ground=False
+    )
+    placement = Placement(WORLD, 0.0, 0.0)
+    quality = {}
+    for drag in (0.0, 1.0):
+        model = VisualDrift(placement, CameraModel(), seed=3, drag_per_s=drag)
+        expected = 1.0 - model.view_unreliable_share(placement.world_pose(truth, drag))
+        quality[drag] = model.step(truth, 0.01).vo_quality
+        assert quality[drag] == expected, drag
+    assert quality[0.0] > quality[1.0] + 0.2, quality
+
+
 def test_placement_maps_home_into_the_world() -> None:
     placement = Placement(WORLD, 10.0, 30.0)
-    pose = placement.world_pose(VehicleState(position_ned_m=(5.0, -2.0, -20.0), yaw_rad=0.5))
+    truth = VehicleState(position_ned_m=(5.0, -2.0, -20.0), yaw_rad=0.5)
+    pose = placement.world_pose(truth, KinematicLimits().drag_per_s)
     assert (pose.north_m, pose.east_m, pose.altitude_m) == (15.0, 28.0, 20.0)
     lat, lon = placement.home_geodetic()
     assert math.isclose(lat * math.pi / 180 * 6_378_137.0, 10.0, rel_tol=1e-6)

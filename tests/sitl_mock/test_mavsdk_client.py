@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
-from collections.abc import AsyncIterator
+import time
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, System
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -16,26 +14,13 @@ from mavsdk.plugins.telemetry import FlightMode
 
 from sitl_mock import mock_vehicle
 from tests.conftest import wait_for_value
+from tests.sitl_mock.mavsdk_helpers import ask_for_telemetry, connected, heading_error_deg
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ALTITUDE_TOL_M = 0.3
 POSITION_TOL_M = 0.5
 HEADING_TOL_DEG = 5.0
-
-
-@contextlib.asynccontextmanager
-async def connected(url: str) -> AsyncIterator[System]:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(url)
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, f"no autopilot discovered on {url}"
-        yield system
-
-
-def heading_error_deg(actual: float, expected: float) -> float:
-    return abs((actual - expected + 180.0) % 360.0 - 180.0)
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
@@ -46,6 +31,8 @@ async def test_full_flight(flavour: str) -> None:
             ActionAsync(system),
             OffboardAsync(system),
         )
+        # A real ArduCopter streams nothing of this until asked; PX4 does anyway.
+        await ask_for_telemetry(telemetry)
         await wait_for_value(telemetry.health_all_ok, bool, 15.0, "health all OK")
         health = await telemetry.health()
         assert health.is_global_position_ok and health.is_home_position_ok and health.is_armable
@@ -63,9 +50,9 @@ async def test_full_flight(flavour: str) -> None:
         hover = await ned()
         assert abs(-hover.down_m - 10.0) < ALTITUDE_TOL_M
 
-        # PX4 wants setpoints streaming before OFFBOARD; MAVSDK streams at 20 Hz.
+        # One setpoint, then start: PX4 only needs it newer than COM_OF_LOSS_T,
+        # and MAVSDK re-sends it at 20 Hz from here on.
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-        await asyncio.sleep(1.2)
         await offboard.start()
         await wait_for_value(
             telemetry.flight_mode, lambda m: m == FlightMode.OFFBOARD, 3.0, "OFFBOARD mode"
@@ -105,12 +92,24 @@ async def test_heartbeat_loss_is_reported_and_recovered() -> None:
         mock_vehicle("px4", tcp_links=0) as mock,
         connected(mock.endpoints[0].mavsdk_url) as system,
     ):
-        assert await wait_for_value(system.is_connected, bool, 5.0, "connected") is True
+        await wait_for_value(system.is_connected, bool, 5.0, "connected")
+        attitude = TelemetryAsync(system).attitude_euler
+        stopped = time.monotonic()
         mock.vehicle.stop_heartbeats()
-        lost = await wait_for_value(system.is_connected, lambda c: not c, 6.0, "link lost")
-        assert lost is False
+        await wait_for_value(system.is_connected, lambda c: not c, 6.0, "link lost")
+        lost_after = time.monotonic() - stopped
+        # MAVSDK counts a link lost 3 s after the last heartbeat, which went out
+        # up to 1 s (the heartbeat period) before they stopped.
+        assert 1.8 <= lost_after <= 4.0, f"link lost {lost_after:.2f} s after the heartbeats"
+        # Only the heartbeats stopped: the rest of the telemetry still flows.
+        before = (await attitude()).timestamp_us
+        await asyncio.sleep(0.3)
+        assert (await attitude()).timestamp_us > before
+        resumed = time.monotonic()
         mock.vehicle.resume_heartbeats()
-        assert await wait_for_value(system.is_connected, bool, 5.0, "reconnected") is True
+        await wait_for_value(system.is_connected, bool, 5.0, "reconnected")
+        # The next heartbeat is due at once: back within a heartbeat period.
+        assert time.monotonic() - resumed <= 1.5
 
 
 async def test_arming_refused_until_estimate_ready() -> None:
@@ -121,7 +120,7 @@ async def test_arming_refused_until_estimate_ready() -> None:
         from mavsdk.plugins.action import ActionError
 
         action = ActionAsync(system)
-        if mock.vehicle.now_s() < mock.vehicle.config.estimator_ready_s - 0.5:
+        if mock.vehicle.now_s() < mock.vehicle.estimator_ready_s - 0.5:
             with pytest.raises(ActionError, match="COMMAND_DENIED"):
                 await action.arm()
         else:

@@ -27,7 +27,7 @@ def test_full_flight(flavour: str) -> None:
         def hover() -> None:
             pilot.velocity(0, 0, 0)
 
-        pilot.stream(1.2, hover)
+        hover()  # one setpoint is enough for PX4's offboard check
         offboard = (1, 6, 0) if flavour == "px4" else (1, 4, 0)
         assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_ACCEPTED
         pilot.wait(
@@ -67,27 +67,29 @@ def test_vehicle_time_keeps_pace_with_the_wall_clock_through_a_stall() -> None:
         pilot.stream(1.0, lambda: pilot.velocity(0, 0, 0, 0.0, body=True))
         yaw0 = pilot.seen.yaw_deg
         pilot.stream(1.0, turn)
-        # The mock's loop stalls for 0.8 s mid-turn (a busy or paused host); the
-        # vehicle keeps turning meanwhile, as a real one would.
+        # The mock's loop stalls for 0.8 s mid-turn (a busy or paused host; the
+        # call returns when the stall is over); the vehicle keeps turning
+        # meanwhile, as a real one would.
         thread.call(time.sleep, 0.8)
-        pilot.stream(2.0, turn)
+        pilot.stream(1.2, turn)
         pilot.stream(1.0, lambda: pilot.velocity(0, 0, 0, 0.0, body=True))
         turned = (pilot.seen.yaw_deg - yaw0) % 360.0
         assert abs(turned - 90.0) < 5.0, f"turned {turned:.1f} deg in 3 s at 30 deg/s"
 
 
-def test_offboard_refused_without_a_setpoint_stream() -> None:
+def test_px4_offboard_needs_one_setpoint_newer_than_com_of_loss_t() -> None:
+    offboard, hold = (1, 6, 0), (1, 4, 3)
     with flying_mock("px4") as (_, pilot):
         pilot.pump(2.5)  # estimator ready
-        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
-        pilot.stream(0.3, lambda: pilot.velocity(0, 0, 0))
-        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
-        pilot.stream(1.2, lambda: pilot.velocity(0, 0, 0))
-        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_ACCEPTED
-        # A stream at 1 Hz is not "more than 2 Hz".
-        pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 4, 3)
-        pilot.stream(2.5, lambda: pilot.velocity(0, 0, 0), rate_hz=1.0)
-        assert pilot.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0) == m.MAV_RESULT_TEMPORARILY_REJECTED
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_TEMPORARILY_REJECTED
+        assert any("no setpoints" in t for t in pilot.seen.texts)
+        # MAVSDK's own order: a single setpoint, then offboard at once (PX4's
+        # offboardCheck only asks that the last setpoint be recent).
+        pilot.velocity(0, 0, 0)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_ACCEPTED
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *hold) == m.MAV_RESULT_ACCEPTED
+        pilot.pump(1.3)  # the last setpoint is now older than COM_OF_LOSS_T (1 s)
+        assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 @pytest.mark.parametrize(
@@ -187,10 +189,26 @@ def test_faults_refuse_and_ignore_commands() -> None:
 
 def test_packet_loss_and_latency() -> None:
     plan = FaultPlan(packet_loss=0.5, latency_s=0.2, seed=3)
-    with flying_mock("px4", faults=plan) as (_, pilot):
-        got = [g for g in pilot.pump(3.0) if g.get_type() == "ATTITUDE"]
-        # 20 Hz for about 2.8 s (0.2 s latency), each lost with probability 0.5.
-        assert 10 <= len(got) <= 45
+    # PX4 streams unasked: nothing needs to get through before the count starts.
+    with flying_mock("px4", ask_for_streams=False, faults=plan) as (_, pilot):
+        pilot.pump(5.0)
+        # Loss from the gaps in the vehicle's sequence numbers: about 320 messages
+        # at PX4's default rates, each lost with probability 0.5.
+        assert 40.0 <= pilot.conn.packet_loss() <= 60.0, pilot.conn.packet_loss()
+        # Latency: PING round trips (0.2 s out, 0.2 s back; half of each way lost).
+        sent: dict[int, float] = {}
+        for seq in range(40):
+            sent[seq] = time.time()
+            pilot.conn.mav.ping_send(int(sent[seq] * 1e6), seq, 0, 0)
+            pilot.pump(0.1)
+        pilot.pump(0.8)
+        rtts = [
+            g._timestamp - sent[g.seq]
+            for g in pilot.received("PING")
+            if g.target_system == 255 and g.seq in sent
+        ]
+        assert len(rtts) >= 3, f"{len(rtts)} of 40 pings answered (about 10 expected)"
+        assert min(rtts) >= 0.39 and max(rtts) <= 0.6, rtts
 
 
 def test_truth_and_estimate_logged(tmp_path: Path) -> None:

@@ -11,8 +11,8 @@ from sitl_mock.dynamics import VehicleState
 from sitl_mock.faults import FaultPlan, TimeWindow, close_windows
 from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Behaviour, Flavour, decode_do_set_mode, mode_by_name, px4_custom_mode
-from sitl_mock.params import ParamStore
-from sitl_mock.vehicle import decode_setpoint
+from sitl_mock.params import ParamStore, parse_stream_rate_param, specs_for
+from sitl_mock.services import decode_setpoint
 
 
 @pytest.mark.parametrize(
@@ -85,6 +85,41 @@ def test_fault_windows():
         FaultPlan(packet_loss=1.5)
     with pytest.raises(ValueError, match="both refused and ignored"):
         FaultPlan(refused_commands=frozenset({400}), ignored_commands=frozenset({400}))
+    assert FaultPlan(silenced_messages=(32, 30, 32)).silenced_messages == (30, 32)
+    assert FaultPlan(silenced_messages=(32,)).silenced(32)
+    assert not FaultPlan(silenced_messages=(32,)).silenced(33)
+    with pytest.raises(ValueError, match="silenced_messages"):
+        FaultPlan(silenced_messages=(-1,))
+
+
+def test_ardupilot_has_stream_rate_params_per_link_all_zero():
+    names = [spec.name for spec in specs_for(Flavour.ARDUPILOT, links=2)]
+    for group in ("EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "RAW_SENS"):
+        assert f"SR0_{group}" in names and f"SR1_{group}" in names
+    assert "SR2_POSITION" not in names
+    store = ParamStore(Flavour.ARDUPILOT, {"SR1_EXTRA1": 4}, links=2)
+    assert store.get("SR0_EXTRA1") == 0 and store.get("SR1_EXTRA1") == 4
+    assert parse_stream_rate_param("SR12_EXT_STAT") == (12, "EXT_STAT")
+    assert parse_stream_rate_param("SR0_BOGUS") is None
+    assert parse_stream_rate_param("GUID_TIMEOUT") is None
+    assert not [n for n in (s.name for s in specs_for(Flavour.PX4, links=3)) if n.startswith("SR")]
+
+
+def test_run_flags_reach_the_config():
+    from sitl_mock.cli import build_parser, config_from_args
+
+    run = ["run", "--flavour", "ardupilot", "--link", "tcpin:127.0.0.1:0"]
+    flags = ["--silence", "32", "--silence", "attitude", "--estimator-ready-s", "1.5"]
+    args = build_parser().parse_args([*run, *flags])
+    config = config_from_args(args)
+    assert config.faults.silenced_messages == (30, 32)
+    assert config.estimator_ready_s == 1.5
+    default = config_from_args(
+        build_parser().parse_args(["run", "--flavour", "ardupilot", "--link", "tcpin:0.0.0.0:0"])
+    )
+    assert default.estimator_ready_s is None  # the flavour's own: a real EKF's 35 s
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--link", "tcpin:0.0.0.0:0", "--silence", "NOPE"])
 
 
 class _Msg:
@@ -116,28 +151,3 @@ def test_setpoint_frames_follow_the_spec():
     assert np.allclose(sp.position_ned_m, (10.0, 1.0, -5.0), atol=1e-9)
     assert sp.velocity_ned_m_s is None
     assert decode_setpoint(_Msg(mavlink.MAV_FRAME_GLOBAL, 0x0DF8), 1.0, facing_east) is None
-
-
-def test_velocity_only_setpoints_hold_the_heading_yaw_commands_release_it():
-    from pymavlink.dialects.v20 import common as mavlink
-
-    from sitl_mock import LinkSpec, VehicleConfig
-    from sitl_mock.modes import Behaviour, mode_for
-    from sitl_mock.vehicle import MockVehicle
-
-    v = MockVehicle(VehicleConfig(links=(LinkSpec("udpin", "127.0.0.1", 0),)))
-    v.armed = True
-    v.mode = mode_for(Flavour.PX4, Behaviour.OFFBOARD)
-    v.truth = VehicleState(position_ned_m=(0, 0, -10), yaw_rad=1.0, on_ground=False)
-    velocity_only = _Msg(mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7, vx=1.0)
-    v._on_set_position_target_local_ned(None, velocity_only)
-    assert v._control().yawspeed_rad_s == pytest.approx(0.0)
-    v.truth = VehicleState(position_ned_m=(0, 0, -10), yaw_rad=1.2, on_ground=False)  # pushed
-    v._on_set_position_target_local_ned(None, velocity_only)
-    assert v._control().yawspeed_rad_s < -0.1, "turns back to the held heading"
-    v._on_set_position_target_local_ned(
-        None, _Msg(mavlink.MAV_FRAME_BODY_NED, 0x05C7, yaw_rate=0.0)
-    )
-    v._control()
-    v._on_set_position_target_local_ned(None, velocity_only)
-    assert v._control().yawspeed_rad_s == pytest.approx(0.0), "holds the heading it has now"

@@ -55,10 +55,12 @@ def test_sim_weights_in_the_loop_map_unreliable_ground_where_the_world_has_it() 
     segmenter = Segmenter(ROOT / "companion" / "data" / "weights" / "canh-sim.pt", threads=1)
     gate = GateWeights.load(ROOT / "companion" / "data" / "weights" / "gate.json")
     state = start_state()
+    taken = []
     for k in range(12):
+        # 9 m steps north under a 28 m deep footprint: each frame overlaps the last by 2/3.
         pose = Pose(30.0 + 9.0 * k, 80.0, -30.0, 0.0, 0.0, 0.0)
         frame = render(world, pose, CAMERA)
-        state, _ = perceive(
+        state, result = perceive(
             state,
             np.ascontiguousarray(frame.rgb[..., ::-1]),
             pose,
@@ -67,10 +69,20 @@ def test_sim_weights_in_the_loop_map_unreliable_ground_where_the_world_has_it() 
             segmenter,
             CONFIG,
         )
-    assert 1 <= state.keyframes <= 12
+        taken.append(result.keyframe)
+    # The first frame has no keyframe before it and must be taken; the gate skips some
+    # of the overlapping rest; the map holds exactly the frames the gate took.
+    assert taken[0], taken
+    assert not all(taken), taken
+    assert state.frames == 12
+    assert state.keyframes == sum(taken) == state.cmap.frames
     seen = state.cmap.weight > 0
     mapped_cost = state.cmap.cost_sum[seen] / state.cmap.weight[seen]
-    truth = world.labels_grid()[::4, ::4][: state.cmap.grid.rows, : state.cmap.grid.cols]
-    true_cost = CONFIG.profile.cost_of(truth)[seen]
+    # The world's class at each map cell's centre.
+    grid = state.cmap.grid
+    north_m, east_m = grid.centre(*np.indices((grid.rows, grid.cols)))
+    r, c, inside = world.pixel_of(north_m, east_m)
+    assert inside.all()
+    true_cost = CONFIG.profile.cost_of(world.labels[r, c])[seen]
     # The map made from the network's masks follows the world's true costs.
     assert float(np.corrcoef(mapped_cost, true_cost)[0, 1]) > 0.6

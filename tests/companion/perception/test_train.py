@@ -6,10 +6,10 @@ import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from companion.core.camera_model import CameraModel
+from companion.errors import ConfigError
 from companion.perception.train import TrainConfig, train
 from sitl_mock.dataset import DatasetConfig, write_dataset
 
@@ -64,4 +64,23 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         dataclasses.replace(good, epochs=0)
     with pytest.raises(ValueError, match="data"):
         TrainConfig(arch="canh", out=tmp_path)
-    assert np.isfinite(good.lr)
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("lr", 0.0),
+        ("lr", -1e-3),
+        ("lr", float("nan")),
+        ("lr", float("inf")),
+        ("weight_decay", -1e-4),
+        ("weight_decay", float("nan")),
+    ],
+)
+def test_step_sizes_that_would_wreck_the_weights_are_refused(
+    tmp_path: Path, name: str, value: float
+) -> None:
+    good = TrainConfig(arch="canh", out=tmp_path, sim=(tmp_path,))
+    with pytest.raises(ConfigError) as caught:
+        dataclasses.replace(good, **{name: value})
+    assert caught.value.field == name

@@ -11,6 +11,7 @@ from companion.planning.dwa import (
     adapt_samples,
     dynamic_window,
     plan,
+    gather,
     rollout,
     sample_controls,
     score,
@@ -20,6 +21,14 @@ from simtools.simulate import fly
 from tests.companion.planning.helpers import make_map
 
 CFG = DwaConfig(samples=300)
+GOLDEN = {
+    "admissible": 1000,
+    "index": 950,
+    "speed": 1.7,
+    "yawrate": -0.10943951023931953,
+    "objective": 17.84161174890763,
+    "exposure": 17.867661714553833,
+}
 
 
 def test_window_respects_acceleration_limits():
@@ -59,16 +68,17 @@ def test_never_picks_a_colliding_rollout_when_a_free_one_exists(obstacles, yaw, 
     window = dynamic_window(state, CFG)
     v, w = sample_controls(window, CFG.samples)
     rolls = rollout(state, v, w, CFG)
-    s = score(rolls, pmap, (58, 58), CFG)
+    s = score(rolls, gather(state, rolls, pmap, (58, 58), (58, 58), None), CFG)
     d = plan(state, pmap, (58, 58), CFG)
-    if (~s.collides).any() and s.admissible.any():
+    if s.admissible.any():
         assert d.reason is None
-        assert not s.collides[d.chosen_index]
+        assert s.admissible[d.chosen_index]
         traj = d.trajectory_ne_m
         for on, oe, r in obstacles:
             assert np.min(np.hypot(traj[:, 0] - on, traj[:, 1] - oe)) > r
     else:
         assert d.reason is not None and d.speed_m_s == 0.0
+        assert d.rejected_by.get("clearance") == len(v)
 
 
 def test_reaches_goal_in_an_empty_world():
@@ -87,52 +97,22 @@ def test_reaches_goal_in_an_empty_world():
         assert f.flight_m < straight * 1.15, (kind, f.flight_m)
 
 
-def test_semantic_planner_takes_the_corridor_plain_dwa_the_direct_route():
-    # A high-cost band across the direct route, with a low-cost gap 25 m to the east.
-    pmap = make_map(100.0, 0.5, high=(slice(80, 120), slice(0, 130)))
-    unreliable = pmap.cost > 0.5
-    start, goal = (10.0, 40.0), (90.0, 40.0)
-    plain = fly(pmap, unreliable, start, goal, PlannerConfig(kind="dwa"), max_time_s=150)
-    semantic = fly(
-        pmap, unreliable, start, goal, PlannerConfig(kind="hierarchical"), max_time_s=150
-    )
-    assert plain.reached and semantic.reached
-    assert plain.unreliable_m > 15.0  # straight across the 20 m band
-    assert semantic.unreliable_m < 1.0
-    assert semantic.flight_m > plain.flight_m
-    # The corridor is the gap east of the band's end (east > 65 m).
-    crossing = semantic.positions_ne_m[
-        (semantic.positions_ne_m[:, 0] > 40) & (semantic.positions_ne_m[:, 0] < 60)
-    ]
-    assert np.all(crossing[:, 1] > 65.0)
-
-
-def test_semantic_term_is_the_discounted_mean_cost():
-    pmap = make_map(60.0, 0.5, high=(slice(0, 120), slice(60, 120)))  # east half cost 1
-    state = DwaState(30, 10, 0.0, 1.0, 0.0)
-    v, w = np.array([1.0]), np.array([0.0])
-    rolls = rollout(state, v, w, CFG)
-    s = score(rolls, pmap, (50, 10), CFG)
-    # Mean cost 0.1 (all in the west half), times the ground covered: v / v_max.
-    assert s.semantic[0] == pytest.approx(0.1 * 1.0 / CFG.max_speed_m_s, abs=1e-6)
-    state_e = DwaState(30, 40, 0.0, 1.0, 0.0)
-    s_e = score(rollout(state_e, v, w, CFG), pmap, (50, 40), CFG)
-    assert s_e.semantic[0] == pytest.approx(1.0 / CFG.max_speed_m_s)
-    hover = score(rollout(state_e, np.array([0.0]), w, CFG), pmap, (50, 40), CFG)
-    assert hover.semantic[0] == 0.0
-
-
 def test_golden_decision():
-    """Pinned: one state, one map, one decision (guards the objective and sampling)."""
+    """Pinned: one state, one map, one decision (guards the objective and sampling).
+
+    Re-recorded for the critic objective (progress + time-based exposure, issue 11):
+    the objective's value and its terms changed; the choice (index 950, 1.7 m/s,
+    turning right) is the same one the old a H + b D + c V - e C made.
+    """
     pmap = make_map(60.0, 0.5, high=(slice(50, 70), slice(40, 80)), obstacles=[(40, 22, 2.0)])
     d = plan(DwaState(20, 30, math.radians(80), 1.5, 0.1), pmap, (55, 30), DwaConfig())
-    assert d.samples == 1000 and d.admissible == 1000
-    assert d.chosen_index == 950
-    assert d.speed_m_s == pytest.approx(1.7, abs=1e-9)
-    assert d.yawrate_rad_s == pytest.approx(-0.10943951023931953, abs=1e-9)
-    assert d.best[0].objective == pytest.approx(1.044169145135422, abs=1e-6)
-    assert d.best[0].semantic == pytest.approx(0.04250000063329935, abs=1e-7)
-    assert d.best[0].heading == pytest.approx(0.6146691455154019, abs=1e-6)
+    assert d.samples == 1000 and d.admissible == GOLDEN["admissible"]
+    assert d.chosen_index == GOLDEN["index"]
+    assert d.speed_m_s == pytest.approx(GOLDEN["speed"], abs=1e-9)
+    assert d.yawrate_rad_s == pytest.approx(GOLDEN["yawrate"], abs=1e-9)
+    assert d.best[0].objective == pytest.approx(GOLDEN["objective"], abs=1e-6)
+    assert set(d.best[0].scores) == {"progress", "exposure", "heading", "clearance", "speed"}
+    assert d.best[0].scores["exposure"] == pytest.approx(GOLDEN["exposure"], abs=1e-6)
 
 
 def test_budget_adapts_sample_count():

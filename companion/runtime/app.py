@@ -1,0 +1,830 @@
+"""``companion run``: camera -> gate -> segmentation -> cost map -> planner -> setpoints.
+
+One walk from a frame to a setpoint, every arrow a latest-wins slot::
+
+    camera task      frame source (newest wins) --Frame + vehicle capture time--> [frames]
+    pose tasks       LOCAL_POSITION_NED, ATTITUDE (time_boot_ms) --> PoseBuffer (3 s)
+    perception task  [frames] + pose at capture time -> worker thread:
+                     gate -> segment (ONNX Runtime) -> fuse -> planning map --> [maps]
+    planner task     10 Hz: [maps] + newest pose + target -> worker thread:
+                     planner.step --> [commands] (Command, stamped)
+    setpoint task    20 Hz on the event loop: [commands]; older than the TTL ->
+                     zero velocity; older than hold_after_s -> hold + abort
+    watchdogs        camera age, link state, battery, fence, admissibility
+    mission task     the state machine (:mod:`companion.runtime.mission_runner`);
+                     when it ends, every other task is cancelled
+
+Everything runs under one root ``asyncio.TaskGroup``; every task is named;
+the event loop only awaits (inference, fusion and planning run in two
+single-thread executors). Failsafes read ages, not flags.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import statistics
+import time
+from collections import deque
+from collections.abc import Awaitable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.core.camera_model import Pose
+from companion.core.geodesy import geodetic_to_ned
+from companion.core.sitemap import World, load_world
+from companion.errors import CompanionError, ConfigError, LinkError
+from companion.frame_source import Frame, FrameSource, open_frame_source
+from companion.link import LinkConfig, VehicleLink
+from companion.perception.gate import GateWeights
+from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.perception.segmenter import Segmenter
+from companion.planning.costmap import (
+    CostMap,
+    CostMapConfig,
+    GridSpec,
+    PlanningMap,
+    empty_costmap,
+    static_layer,
+    to_planning_map,
+)
+from companion.planning.costs import CostProfile, get_profile
+from companion.planning.dwa import DwaConfig, DwaState
+from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState
+from companion.planning.planner import step as planner_step
+from companion.runtime.autopilot import Autopilot, BodyVelocity
+from companion.runtime.config import AppConfig
+from companion.runtime.flightlog import FlightLog
+from companion.runtime.mission_runner import MissionRunner, Phase
+from companion.runtime.slots import LatestSlot
+from companion.runtime.timebase import (
+    AttitudeSample,
+    ClockOffset,
+    PoseBuffer,
+    PoseEstimate,
+    PositionSample,
+)
+from mission.model import Mission, point_in_polygon
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What one ``companion run`` flies.
+
+    Attributes:
+        connect_url: MAVSDK URL of the autopilot.
+        camera_source: what OpenCV opens, or an MJPEG URL.
+        mission: the validated mission; None is not flown here (see the MQTT issue).
+        config: application settings.
+        world: a site map used as the prior for unseen cells; None starts from
+            the prior cost.
+        log_path: the MCAP flight log; None writes none.
+        link_stream_timeout_s: how long the link waits for each telemetry stream.
+    """
+
+    connect_url: str
+    camera_source: str
+    mission: Mission
+    config: AppConfig = field(default_factory=AppConfig)
+    world: Path | None = None
+    log_path: Path | None = None
+    link_stream_timeout_s: float = 60.0
+
+
+@dataclass(frozen=True)
+class TimedFrame:
+    """A frame and its capture time in vehicle seconds (None: not mappable yet)."""
+
+    frame: Frame
+    capture_vehicle_s: float | None
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """An immutable planning map and the vehicle time of the newest frame in it."""
+
+    pmap: PlanningMap
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """One planner decision. ``issued_s``: local monotonic seconds."""
+
+    forward_m_s: float
+    yawspeed_rad_s: float
+    issued_s: float
+    admissible: bool
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What the run did. Distances metres, times milliseconds where named so."""
+
+    mission_state: str
+    reached: bool
+    flight_m: float
+    frames: int
+    keyframes: int
+    perception_ms_p50: float | None
+    setpoint_gap_ms_max: float | None
+    frames_dropped: int
+    events: tuple[str, ...]
+
+    def line(self) -> str:
+        """The last line ``companion run`` prints."""
+
+        def opt(x: float | None) -> str:
+            return "nan" if x is None else f"{x:.1f}"
+
+        return (
+            f"mission={self.mission_state} reached={str(self.reached).lower()} "
+            f"flight_m={self.flight_m:.1f} keyframes={self.keyframes}/{self.frames} "
+            f"perception_ms_p50={opt(self.perception_ms_p50)} "
+            f"setpoint_gap_ms_max={opt(self.setpoint_gap_ms_max)}"
+        )
+
+
+# ------------------------------------------------------------------ pure steps
+
+
+def mission_grid(mission: Mission, resolution_m: float, margin_m: float) -> GridSpec:
+    """A NED grid covering the geofence (or home and the targets) plus a margin."""
+    if mission.geofence is not None:
+        pts = [(p.north_m, p.east_m) for p in mission.geofence.polygon]
+    else:
+        pts = [(0.0, 0.0), *((p.north_m, p.east_m) for p in mission.targets)]
+    arr = np.asarray(pts, np.float64)
+    lo = arr.min(axis=0) - margin_m
+    hi = arr.max(axis=0) + margin_m
+    return GridSpec.covering(
+        float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]), resolution_m
+    )
+
+
+def mission_static_obstacles(mission: Mission, grid: GridSpec) -> npt.NDArray[np.bool_]:
+    """Cells the planner must never enter: outside the fence, inside no-fly polygons."""
+    fence = (
+        None
+        if mission.geofence is None
+        else [(p.north_m, p.east_m) for p in mission.geofence.polygon]
+    )
+    zones = tuple([(p.north_m, p.east_m) for p in zone] for zone in mission.no_fly)
+    return static_layer(grid, fence, zones)
+
+
+def seed_with_world(
+    cmap: CostMap,
+    world: World,
+    world_home_ne_m: tuple[float, float],
+    profile: CostProfile,
+    weight: float = 1.0,
+) -> CostMap:
+    """The site map as a prior: every cell it covers starts with its class's cost,
+    worth ``weight`` observations (camera evidence then takes over)."""
+    g = cmap.grid
+    ii, jj = np.mgrid[0 : g.rows, 0 : g.cols]
+    north, east = g.centre(ii, jj)
+    wn = north + world_home_ne_m[0]
+    we = east + world_home_ne_m[1]
+    row = np.floor((world.size_north_m - wn) / world.metres_per_pixel).astype(np.intp)
+    col = np.floor(we / world.metres_per_pixel).astype(np.intp)
+    h, w = world.labels.shape
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    labels = world.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
+    cost = profile.costs[labels].astype(np.float32)
+    seeded = np.where(inside, weight, 0.0).astype(np.float32)
+    return replace(
+        cmap,
+        cost_sum=(cmap.cost_sum + np.where(inside, cost * weight, 0.0)).astype(np.float32),
+        weight=(cmap.weight + seeded).astype(np.float32),
+    )
+
+
+def _candidate(c: Any) -> dict[str, Any]:
+    raw = asdict(c) if is_dataclass(c) and not isinstance(c, type) else dict(vars(c))
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key == "speed_m_s":
+            out["forward_m_s"] = float(value)
+        elif key == "yawrate_rad_s":
+            out["yawspeed_deg_s"] = math.degrees(float(value))
+        elif isinstance(value, dict):
+            out[key] = {str(k): float(v) for k, v in value.items()}
+        elif isinstance(value, int | float):
+            out[key] = float(value)
+    out.setdefault("total", out.get("objective", 0.0))
+    if "scores" not in out:
+        out["scores"] = {
+            k: v
+            for k, v in out.items()
+            if k not in ("forward_m_s", "yawspeed_deg_s", "total", "objective")
+            and isinstance(v, float)
+        }
+    return out
+
+
+def _png_b64(image: npt.NDArray[np.uint8]) -> str:
+    import base64
+
+    import cv2
+
+    ok, buf = cv2.imencode(".png", image)
+    return base64.b64encode(buf.tobytes()).decode("ascii") if ok else ""
+
+
+# ------------------------------------------------------------------ the app
+
+
+class Application:
+    """The running program: resources are entered by :func:`run`, tasks by :meth:`serve`."""
+
+    def __init__(
+        self,
+        options: RunOptions,
+        link: VehicleLink,
+        autopilot: Autopilot,
+        camera: Any,
+        segmenter: Segmenter,
+        gate: GateWeights | None,
+        flight_log: FlightLog | None,
+    ) -> None:
+        self.options = options
+        self.config = options.config
+        self.mission = options.mission
+        self.link = link
+        self.autopilot = autopilot
+        self.camera = camera
+        self.segmenter = segmenter
+        self.gate = gate
+        self.flight_log = flight_log
+        self.poses = PoseBuffer()
+        self.clock = ClockOffset()
+        self.frames: LatestSlot[TimedFrame] = LatestSlot("frames")
+        self.maps: LatestSlot[MapSnapshot] = LatestSlot("maps")
+        self.commands: LatestSlot[Command] = LatestSlot("commands")
+        self.profile = get_profile(self.mission.cost_profile)
+        self.cm_config = CostMapConfig()
+        self.camera_model = self.config.camera.model()
+        self.grid = mission_grid(
+            self.mission, self.config.map_resolution_m, self.config.map_margin_m
+        )
+        self.static = mission_static_obstacles(self.mission, self.grid)
+        self.runner = MissionRunner(self)
+        self.perception_pool = ThreadPoolExecutor(1, thread_name_prefix="perception")
+        self.planner_pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
+        # What the watchdogs and the result read (written on the event loop only).
+        self.last_frame_local_s: float | None = None
+        self.connected = True
+        self.armed = False
+        self.battery_pct: float | None = None
+        self.flight_mode = "UNKNOWN"
+        self.flight_m = 0.0
+        self._last_ne: tuple[float, float] | None = None
+        self.frames_seen = 0
+        self.frames_without_pose = 0
+        self.keyframes = 0
+        self.perception_ms: deque[float] = deque(maxlen=5000)
+        self.setpoint_gaps_ms: deque[float] = deque(maxlen=20000)
+        self.last_admissible_s: float | None = None
+        self.events: list[str] = []
+
+    # ----------------------------------------------------------- logging
+    def record(self, channel: str, payload: dict[str, Any]) -> None:
+        """One flight-log message, stamped with its payload's ``time_s`` (vehicle seconds)."""
+        if self.flight_log is not None:
+            self.flight_log.write(channel, float(payload["time_s"]), payload)
+
+    def event(self, kind: str, severity: str, message: str) -> None:
+        """A failsafe, warning or notice: logged, kept for the result, written to the log."""
+        level = {"info": logging.INFO, "warning": logging.WARNING}.get(severity, logging.ERROR)
+        log.log(level, "%s: %s", kind, message)
+        self.events.append(f"{kind}: {message}")
+        self.record(
+            "/events",
+            {
+                "time_s": self.vehicle_now_s(),
+                "kind": kind,
+                "severity": severity,
+                "message": message,
+            },
+        )
+
+    def vehicle_now_s(self) -> float:
+        """Vehicle seconds now (mapped through the clock offset; local time before that)."""
+        now = time.monotonic()
+        mapped = self.clock.to_vehicle(now)
+        return now if mapped is None else mapped
+
+    # ----------------------------------------------------------- tasks
+    async def serve(self, shutdown: Awaitable[object]) -> RunResult:
+        """Run every task under one TaskGroup until the mission ends or ``shutdown``."""
+        async with asyncio.TaskGroup() as tg:
+            background = [
+                tg.create_task(self._positions(), name="pose-position"),
+                tg.create_task(self._attitudes(), name="pose-attitude"),
+                tg.create_task(self._vehicle_status(), name="vehicle-status"),
+                tg.create_task(self.link.keep_streams(), name="keep-streams"),
+                tg.create_task(self._camera(), name="camera"),
+                tg.create_task(self._perception(), name="perception"),
+                tg.create_task(self._planner(), name="planner"),
+                tg.create_task(self._setpoints(), name="setpoints"),
+                tg.create_task(self._watchdogs(), name="watchdogs"),
+                tg.create_task(self._costmap_log(), name="costmap-log"),
+            ]
+            stopper = tg.create_task(self._stop_on(shutdown), name="shutdown")
+            try:
+                await tg.create_task(self.runner.run(), name="mission")
+            finally:
+                stopper.cancel()
+                for task in background:
+                    task.cancel()
+        return self.result()
+
+    async def _stop_on(self, shutdown: Awaitable[object]) -> None:
+        await shutdown
+        self.runner.request_abort("shutdown requested (signal)")
+
+    def result(self) -> RunResult:
+        return RunResult(
+            mission_state=self.runner.phase.value,
+            reached=self.runner.reached,
+            flight_m=self.flight_m,
+            frames=self.frames_seen,
+            keyframes=self.keyframes,
+            perception_ms_p50=statistics.median(self.perception_ms) if self.perception_ms else None,
+            setpoint_gap_ms_max=max(self.setpoint_gaps_ms) if self.setpoint_gaps_ms else None,
+            frames_dropped=self.frames.overwritten + int(getattr(self.camera, "frames_dropped", 0)),
+            events=tuple(self.events),
+        )
+
+    async def _positions(self) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        updates = MavlinkDirectAsync(self.link.system).subscribe_message("LOCAL_POSITION_NED")
+        try:
+            async for message in updates:
+                f = json.loads(message.fields_json)
+                t = float(f["time_boot_ms"]) / 1000.0
+                self.clock.observe(t, time.monotonic())
+                sample = PositionSample(t, f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"])
+                self.poses.add_position(sample)
+                if self.armed and self.runner.phase.flying:
+                    here = (sample.north_m, sample.east_m)
+                    if self._last_ne is not None:
+                        self.flight_m += math.hypot(
+                            here[0] - self._last_ne[0], here[1] - self._last_ne[1]
+                        )
+                    self._last_ne = here
+        finally:
+            await updates.aclose()
+
+    async def _attitudes(self) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        updates = MavlinkDirectAsync(self.link.system).subscribe_message("ATTITUDE")
+        try:
+            async for message in updates:
+                f = json.loads(message.fields_json)
+                t = float(f["time_boot_ms"]) / 1000.0
+                self.clock.observe(t, time.monotonic())
+                self.poses.add_attitude(
+                    AttitudeSample(t, f["roll"], f["pitch"], f["yaw"], f["yawspeed"])
+                )
+        finally:
+            await updates.aclose()
+
+    async def _vehicle_status(self) -> None:
+        """Armed, mode, battery and link state at 2 Hz, for the watchdogs and the log."""
+        from mavsdk.exceptions import MavsdkError
+
+        tel = self.link.telemetry
+        while True:
+            try:
+                self.connected = bool(await self.link.system.is_connected())
+                self.armed = bool(await tel.armed())
+                mode = await tel.flight_mode()
+                self.flight_mode = str(getattr(mode, "name", mode))
+                battery = await tel.battery()
+                pct = float(battery.remaining_percent)
+                self.battery_pct = pct if math.isfinite(pct) else None
+            except MavsdkError as exc:
+                log.debug("status read failed: %r", exc)
+            pose = self.poses.latest()
+            if pose is not None:
+                p = pose.pose_ned
+                self.record(
+                    "/telemetry",
+                    {
+                        "time_s": pose.time_s,
+                        "north_m": p.north_m,
+                        "east_m": p.east_m,
+                        "down_m": p.down_m,
+                        "vn_m_s": pose.vn_m_s,
+                        "ve_m_s": pose.ve_m_s,
+                        "vd_m_s": pose.vd_m_s,
+                        "roll_deg": math.degrees(p.roll_rad),
+                        "pitch_deg": math.degrees(p.pitch_rad),
+                        "yaw_deg": math.degrees(p.yaw_rad),
+                        "battery_pct": self.battery_pct,
+                        "mode": self.flight_mode,
+                        "armed": self.armed,
+                        "connected": self.connected,
+                    },
+                )
+            await asyncio.sleep(0.5)
+
+    async def _camera(self) -> None:
+        """Frames into the slot, stamped in vehicle time; reopens a source that ended."""
+        cam = self.camera
+        backoff_s = 0.5
+        while True:
+            try:
+                frame = await cam.next_frame()
+            except LinkError as exc:
+                log.warning("camera: %s", exc)
+                failure = getattr(cam, "_failure", None)
+                if failure is None:
+                    continue  # merely late: the watchdog judges the age
+                await asyncio.sleep(backoff_s)
+                backoff_s = min(backoff_s * 2, 5.0)
+                with contextlib.suppress(LinkError, OSError):
+                    await cam.__aexit__(None, None, None)
+                    fresh = open_frame_source(self.options.camera_source)
+                    await fresh.__aenter__()
+                    cam = self.camera = fresh
+                    backoff_s = 0.5
+                continue
+            self.last_frame_local_s = time.monotonic()
+            stamp = frame.capture_time_s
+            if stamp is None:
+                stamp = self.clock.to_vehicle(frame.received_s)
+            self.frames.publish(TimedFrame(frame, stamp))
+
+    async def _perception(self) -> None:
+        loop = asyncio.get_running_loop()
+        cmap = empty_costmap(self.grid, self.static)
+        if self.options.world is not None:
+            cmap = await self._seeded(cmap)
+        state = PerceptionState(cmap)
+        config = PerceptionConfig(self.camera_model, self.profile, self.cm_config)
+        pmap = await loop.run_in_executor(
+            self.perception_pool, to_planning_map, cmap, self.profile, self.cm_config
+        )
+        self.maps.publish(MapSnapshot(pmap, self.vehicle_now_s()))
+        version = 0
+        while True:
+            item = await self.frames.wait_newer(version)
+            version = item.version
+            timed = item.value
+            if timed.capture_vehicle_s is None:
+                continue
+            pose = await self._pose_at(timed.capture_vehicle_s)
+            if pose is None:
+                self.frames_without_pose += 1
+                continue
+            t0 = time.perf_counter()
+            state, result, fresh = await loop.run_in_executor(
+                self.perception_pool,
+                _perception_step,
+                state,
+                timed.frame.bgr,
+                pose.pose_ned,
+                timed.capture_vehicle_s,
+                self.gate,
+                self.segmenter,
+                config,
+                pmap,
+            )
+            self.perception_ms.append((time.perf_counter() - t0) * 1000.0)
+            self.frames_seen = state.frames
+            self.keyframes = state.keyframes
+            self.record(
+                "/keyframes",
+                {
+                    "time_s": self.vehicle_now_s(),
+                    "capture_time_s": timed.capture_vehicle_s,
+                    "keyframe": result.keyframe,
+                    "gate_probability": result.gate_probability,
+                    "segment_ms": result.segment_ms,
+                    "mask_png_b64": None,
+                },
+            )
+            if fresh is not None:
+                pmap = fresh
+                self.maps.publish(MapSnapshot(pmap, timed.capture_vehicle_s))
+
+    async def _pose_at(self, time_s: float, wait_s: float = 0.3) -> PoseEstimate | None:
+        """The estimated pose at a frame's capture time. A frame usually arrives before
+        the telemetry that brackets its time: wait briefly for it, never extrapolate."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + wait_s
+        while True:
+            pose = self.poses.at(time_s)
+            newest = self.poses.newest_time_s()
+            if pose is not None or newest is None or newest > time_s:
+                return pose  # found, or the time is older than the history
+            if loop.time() > deadline:
+                return None
+            await asyncio.sleep(0.01)
+
+    async def _seeded(self, cmap: CostMap) -> CostMap:
+        assert self.options.world is not None
+        world = load_world(self.options.world)
+        home = await self.link.telemetry.home()
+        north, east, _ = geodetic_to_ned(
+            home.latitude_deg,
+            home.longitude_deg,
+            0.0,
+            world.origin_lat_deg,
+            world.origin_lon_deg,
+            0.0,
+        )
+        self.event(
+            "map", "info", f"site map {world.name}: home at world ({north:.1f}, {east:.1f}) m"
+        )
+        return seed_with_world(cmap, world, (north, east), self.profile)
+
+    async def _planner(self) -> None:
+        loop = asyncio.get_running_loop()
+        cfg = planner_config(self.mission)
+        state = PlannerState()
+        period = 1.0 / self.config.planner_rate_hz
+        next_tick = loop.time()
+        while True:
+            next_tick += period
+            await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            if self.runner.phase is not Phase.TRANSIT:
+                state = PlannerState()
+                continue
+            pose = self.poses.latest()
+            snap = self.maps.peek()
+            target = self.runner.target_ne_m
+            if pose is None or snap is None or target is None:
+                continue
+            p = pose.pose_ned
+            vehicle = DwaState(
+                p.north_m, p.east_m, p.yaw_rad, max(0.0, pose.forward_m_s), pose.yawspeed_rad_s
+            )
+            inputs = PlannerInputs(vehicle, snap.value.pmap, target, pose.time_s)
+            out = await loop.run_in_executor(self.planner_pool, planner_step, state, inputs, cfg)
+            state = out.state
+            d = out.decision
+            admissible = d.reason is None
+            now = time.monotonic()
+            if admissible:
+                self.last_admissible_s = now
+            self.commands.publish(
+                Command(
+                    d.speed_m_s if admissible else 0.0,
+                    d.yawrate_rad_s if admissible else 0.0,
+                    now,
+                    admissible,
+                    d.reason,
+                )
+            )
+            self.record(
+                "/planner",
+                {
+                    "time_s": pose.time_s,
+                    "kind": cfg.kind,
+                    "forward_m_s": d.speed_m_s,
+                    "yawspeed_deg_s": math.degrees(d.yawrate_rad_s),
+                    "admissible": admissible,
+                    "reason": d.reason,
+                    "cycle_ms": out.cycle_s * 1000.0,
+                    "replanned": out.replanned,
+                    "target_north_m": out.target_ne_m[0],
+                    "target_east_m": out.target_ne_m[1],
+                    "top": [_candidate(c) for c in d.best[:3]],
+                },
+            )
+
+    def setpoint_for(self, now_s: float) -> tuple[BodyVelocity, str, float | None]:
+        """The setpoint to send now and why: planner command, zero (stale), or hold.
+
+        Pure apart from reading the slots and ages: what each failsafe requires.
+        """
+        fs = self.config.failsafe
+        pose = self.poses.latest()
+        down = 0.0
+        if pose is not None:
+            # Positive error: below the mission altitude, so climb (a negative down speed).
+            error_m = pose.pose_ned.down_m + self.mission.altitude_m
+            limit = self.config.max_climb_m_s
+            down = float(np.clip(-self.config.altitude_gain_per_s * error_m, -limit, limit))
+        cmd = self.commands.peek()
+        age = None if cmd is None else now_s - cmd.value.issued_s
+        camera_age = (
+            math.inf if self.last_frame_local_s is None else now_s - self.last_frame_local_s
+        )
+        if age is None or age > fs.command_ttl_s:
+            return BodyVelocity(0.0, 0.0, down, 0.0), "zero", age
+        if camera_age > fs.camera_zero_after_s:
+            return BodyVelocity(0.0, 0.0, down, 0.0), "zero", age
+        assert cmd is not None
+        c = cmd.value
+        return (
+            BodyVelocity(c.forward_m_s, 0.0, down, math.degrees(c.yawspeed_rad_s)),
+            "planner",
+            age,
+        )
+
+    async def _setpoints(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.config.setpoint_rate_hz
+        next_tick = loop.time()
+        last_sent: float | None = None
+        while True:
+            next_tick = max(next_tick + period, loop.time() - period)
+            await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            if not (self.autopilot.offboard_active and self.connected):
+                last_sent = None
+                continue
+            now = time.monotonic()
+            setpoint, source, age = self.setpoint_for(now)
+            fs = self.config.failsafe
+            # The planner's newest command (or, before its first, transit's start) is
+            # the age the hold failsafe reads.
+            since = age if age is not None else self.runner.seconds_in_transit(now)
+            if self.runner.phase is Phase.TRANSIT and since is not None and since > fs.hold_after_s:
+                self.runner.request_hold(
+                    "planner stalled", f"no planner command for {fs.hold_after_s:.1f} s"
+                )
+            try:
+                await self.autopilot.send(setpoint)
+            except Exception as exc:  # a failed send is logged; the next tick tries again
+                log.warning("setpoint not sent: %r", exc)
+                continue
+            if last_sent is not None:
+                self.setpoint_gaps_ms.append((now - last_sent) * 1000.0)
+            last_sent = now
+            self.record(
+                "/setpoints",
+                {
+                    "time_s": self.vehicle_now_s(),
+                    "forward_m_s": setpoint.forward_m_s,
+                    "right_m_s": setpoint.right_m_s,
+                    "down_m_s": setpoint.down_m_s,
+                    "yawspeed_deg_s": setpoint.yawspeed_deg_s,
+                    "source": source,
+                    "command_age_s": age,
+                },
+            )
+
+    async def _watchdogs(self) -> None:
+        fs = self.config.failsafe
+        link_lost_since: float | None = None
+        while True:
+            await asyncio.sleep(0.1)
+            now = time.monotonic()
+            phase = self.runner.phase
+            if not phase.flying:
+                continue
+            if not self.connected:
+                if link_lost_since is None:
+                    link_lost_since = now
+                    self.runner.notify_link_lost()
+                elif now - link_lost_since > fs.link_wait_s:
+                    self.runner.request_abort(f"link lost for more than {fs.link_wait_s:.0f} s")
+                continue
+            if link_lost_since is not None:
+                link_lost_since = None
+                self.runner.notify_link_back()
+            if phase is not Phase.TRANSIT:
+                continue
+            camera_age = (
+                math.inf if self.last_frame_local_s is None else now - self.last_frame_local_s
+            )
+            if camera_age > fs.camera_end_after_s:
+                self.runner.request_end(
+                    "camera stale", f"no camera frame for {fs.camera_end_after_s:.0f} s"
+                )
+            if self.battery_pct is not None and self.battery_pct <= fs.low_battery_pct:
+                self.runner.request_rtl(f"battery at {self.battery_pct:.0f} %")
+            last_ok = self.last_admissible_s or self.runner.transit_since_s
+            if last_ok is not None and now - last_ok > fs.no_admissible_hold_s:
+                self.runner.request_hold(
+                    "no admissible trajectory",
+                    f"none for {fs.no_admissible_hold_s:.0f} s",
+                )
+            pose = self.poses.latest()
+            if pose is not None and self.mission.geofence is not None:
+                p = pose.pose_ned
+                from mission.model import PointNE
+
+                outside = not point_in_polygon(
+                    PointNE(p.north_m, p.east_m), self.mission.geofence.polygon
+                )
+                too_high = -p.down_m > self.mission.geofence.max_altitude_m
+                if outside or too_high:
+                    self.runner.request_end(
+                        "geofence", "outside the geofence" if outside else "above the ceiling"
+                    )
+
+    async def _costmap_log(self) -> None:
+        while True:
+            await asyncio.sleep(self.config.costmap_interval_s)
+            snap = self.maps.peek()
+            if snap is None or self.flight_log is None:
+                continue
+            pmap = snap.value.pmap
+            g = pmap.grid
+            self.record(
+                "/costmap",
+                {
+                    "time_s": snap.value.time_s,
+                    "origin_north_m": g.origin_north_m,
+                    "origin_east_m": g.origin_east_m,
+                    "resolution_m": g.resolution_m,
+                    "rows": g.rows,
+                    "cols": g.cols,
+                    "cost_png_b64": _png_b64((np.clip(pmap.cost, 0.0, 1.0) * 255).astype(np.uint8)),
+                    "obstacle_png_b64": _png_b64(pmap.obstacles.astype(np.uint8) * 255),
+                },
+            )
+
+
+def _perception_step(
+    state: PerceptionState,
+    frame_bgr: npt.NDArray[np.uint8],
+    pose: Pose,
+    time_s: float,
+    gate: GateWeights | None,
+    segmenter: Segmenter,
+    config: PerceptionConfig,
+    previous: PlanningMap,
+) -> tuple[PerceptionState, Any, PlanningMap | None]:
+    """Gate, segment and fuse one frame; the new planning map if it was a keyframe."""
+    new_state, result = perceive(state, frame_bgr, pose, time_s, gate, segmenter, config)
+    if not result.keyframe:
+        return new_state, result, None
+    return new_state, result, to_planning_map(new_state.cmap, config.profile, config.costmap)
+
+
+def planner_config(mission: Mission) -> PlannerConfig:
+    """The mission's planner at the mission's cruise speed."""
+    return PlannerConfig(
+        kind=mission.planner,
+        dwa=replace(DwaConfig(), max_speed_m_s=mission.cruise_m_s),
+        goal_tolerance_m=mission.goal_tolerance_m,
+    )
+
+
+# ------------------------------------------------------------------ entry
+
+
+async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
+    """Open every resource (camera first: a bad source fails before anything flies),
+    fly the mission, and leave through the failsafe path on any error."""
+    config = options.config
+    segmenter = Segmenter(
+        config.segmentation_weights, config.segmentation_backend, config.segmentation_threads
+    )
+    gate = GateWeights.load(config.gate_weights) if config.gate == "learned" else None
+    async with contextlib.AsyncExitStack() as stack:
+        source = open_frame_source(options.camera_source)
+        await source.__aenter__()
+        stack.push_async_exit(source.__aexit__)
+        camera: FrameSource = source
+        try:
+            await camera.next_frame()
+        except LinkError as exc:
+            raise LinkError(options.camera_source, f"camera gives no frame: {exc.reason}") from exc
+        flight_log = stack.enter_context(FlightLog(options.log_path)) if options.log_path else None
+        link = await stack.enter_async_context(
+            VehicleLink(
+                LinkConfig(options.connect_url, stream_timeout_s=options.link_stream_timeout_s)
+            )
+        )
+        autopilot = await Autopilot.detect(link)
+        app = Application(options, link, autopilot, camera, segmenter, gate, flight_log)
+        try:
+            return await app.serve(shutdown)
+        finally:
+            app.perception_pool.shutdown(wait=False, cancel_futures=True)
+            app.planner_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def validate_inputs(options: RunOptions) -> None:
+    """Everything that can be checked before connecting; raises with the field at fault."""
+    if not options.config.segmentation_weights.exists():
+        raise ConfigError(
+            "config.segmentation_weights", f"{options.config.segmentation_weights}: no such file"
+        )
+    if options.world is not None and not (options.world / "world.yaml").exists():
+        raise ConfigError("--world", f"{options.world}: not a site-map folder (no world.yaml)")
+
+
+__all__ = ["CompanionError", "RunOptions", "RunResult", "run", "validate_inputs"]

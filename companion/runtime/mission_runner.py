@@ -1,0 +1,279 @@
+"""The mission as a state machine: every transition logged with its reason.
+
+::
+
+    preflight -> arm -> takeoff -> offboard -> transit -> end_action -> done
+         \\_________\\_________\\__________\\_________\\____________-> aborted
+
+* preflight: health OK, home position known, the autopilot's own failsafe
+  parameters read and logged (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT; ArduPilot
+  GUID_TIMEOUT, FS_GCS_ENABLE).
+* transit: the planner flies each waypoint, then the goal; the setpoint task
+  sends what it decides.
+* Failsafes arrive as requests from the watchdogs and the setpoint task
+  (:meth:`MissionRunner.request_hold` and friends); the first one wins, and
+  the mission ends ``aborted`` with the vehicle holding, returning or doing
+  the mission's end action, as each failsafe prescribes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from companion.errors import CompanionError
+from companion.runtime.autopilot import BodyVelocity
+
+if TYPE_CHECKING:
+    from companion.runtime.app import Application
+
+log = logging.getLogger(__name__)
+
+
+class Phase(enum.StrEnum):
+    PREFLIGHT = "preflight"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"
+    TRANSIT = "transit"
+    LINK_LOST = "link_lost"
+    END_ACTION = "end_action"
+    DONE = "done"
+    ABORTED = "aborted"
+
+    @property
+    def flying(self) -> bool:
+        """Phases in which the vehicle may be in the air under the companion's command."""
+        return self in (
+            Phase.TAKEOFF,
+            Phase.OFFBOARD,
+            Phase.TRANSIT,
+            Phase.LINK_LOST,
+            Phase.END_ACTION,
+        )
+
+
+@dataclass(frozen=True)
+class Interrupt:
+    """A failsafe request. ``action``: hold | end | rtl | abort | link_back."""
+
+    action: str
+    kind: str
+    reason: str
+
+
+class _Interrupted(Exception):
+    def __init__(self, interrupt: Interrupt) -> None:
+        super().__init__(interrupt.reason)
+        self.interrupt = interrupt
+
+
+class MissionRunner:
+    """Owns the mission's lifetime; :meth:`run` returns when the mission has ended."""
+
+    def __init__(self, app: Application) -> None:
+        self.app = app
+        self.mission = app.mission
+        self.phase = Phase.PREFLIGHT
+        self.reached = False
+        self.target_ne_m: tuple[float, float] | None = None
+        self.transit_since_s: float | None = None
+        self._interrupt: Interrupt | None = None
+        self._wake = asyncio.Event()
+        self.failsafe_params: dict[str, Any] = {}
+
+    def seconds_in_transit(self, now_s: float) -> float | None:
+        """Local seconds since transit began; None outside transit."""
+        if self.phase is not Phase.TRANSIT or self.transit_since_s is None:
+            return None
+        return now_s - self.transit_since_s
+
+    # ------------------------------------------------------------ requests
+    def _request(self, interrupt: Interrupt) -> None:
+        if self._interrupt is None or interrupt.action == "abort":
+            if self._interrupt is None:
+                self.app.event(interrupt.kind, "critical", interrupt.reason)
+            self._interrupt = interrupt
+            self._wake.set()
+
+    def request_hold(self, kind: str, reason: str) -> None:
+        """Hold where it is and abort the mission."""
+        self._request(Interrupt("hold", kind, reason))
+
+    def request_end(self, kind: str, reason: str) -> None:
+        """Hold, then the mission's end action."""
+        self._request(Interrupt("end", kind, reason))
+
+    def request_rtl(self, reason: str) -> None:
+        self._request(Interrupt("rtl", "low battery", reason))
+
+    def request_abort(self, reason: str) -> None:
+        self._request(Interrupt("abort", "abort", reason))
+
+    def notify_link_lost(self) -> None:
+        """Stop commanding (the setpoint task sees the link state) until the link is back."""
+        if self.phase.flying and self.phase is not Phase.LINK_LOST:
+            self.app.event("link lost", "critical", "MAVLink lost: commanding stopped")
+            self._to(Phase.LINK_LOST, "MAVLink lost")
+
+    def notify_link_back(self) -> None:
+        if self.phase is Phase.LINK_LOST:
+            self._request(Interrupt("link_back", "link back", "MAVLink back: holding"))
+
+    # ------------------------------------------------------------ the machine
+    def _to(self, phase: Phase, reason: str) -> None:
+        if phase is self.phase:
+            return
+        log.info("mission: %s -> %s (%s)", self.phase.value, phase.value, reason)
+        self.app.record(
+            "/mission",
+            {
+                "time_s": self.app.vehicle_now_s(),
+                "from_state": self.phase.value,
+                "to_state": phase.value,
+                "reason": reason,
+            },
+        )
+        self.phase = phase
+
+    def _check(self) -> None:
+        if self._interrupt is not None:
+            raise _Interrupted(self._interrupt)
+
+    async def _step(self, what: str, coro: Any, timeout_s: float) -> Any:
+        """Await one step under a deadline, unless a failsafe interrupts it first."""
+        self._check()
+        task = asyncio.ensure_future(coro)
+        waker = asyncio.ensure_future(self._wake.wait())
+        try:
+            async with asyncio.timeout(timeout_s):
+                await asyncio.wait([task, waker], return_when=asyncio.FIRST_COMPLETED)
+        except TimeoutError:
+            raise CompanionError(f"{what}: not done within {timeout_s:.0f} s") from None
+        finally:
+            waker.cancel()
+            if not task.done():
+                task.cancel()
+                await asyncio.wait([task])
+        self._check()
+        return task.result()
+
+    async def _until(self, what: str, ok: Any, timeout_s: float, poll_s: float = 0.1) -> None:
+        async def poll() -> None:
+            while not await ok():  # noqa: ASYNC110 - MAVSDK values are polled (see link.py)
+                await asyncio.sleep(poll_s)
+
+        await self._step(what, poll(), timeout_s)
+
+    async def run(self) -> None:
+        """The mission from preflight to its end. Never raises for a failsafe; other
+        errors end it ``aborted`` through the hold path, then propagate."""
+        try:
+            await self._fly()
+        except _Interrupted as exc:
+            await self._handle(exc.interrupt)
+        except asyncio.CancelledError:
+            await self._safe_hold("cancelled")
+            self._to(Phase.ABORTED, "cancelled")
+            raise
+        except Exception as exc:
+            self.app.event("error", "critical", f"{exc.__class__.__name__}: {exc}")
+            await self._safe_hold(str(exc))
+            self._to(Phase.ABORTED, str(exc))
+            raise
+
+    async def _fly(self) -> None:
+        app, autopilot, tel = self.app, self.app.autopilot, self.app.link.telemetry
+        self._to(Phase.PREFLIGHT, "connected")
+
+        async def healthy() -> bool:
+            return bool(await tel.health_all_ok())
+
+        await self._until("health OK", healthy, 90.0, 0.25)
+        home = await self._step("home position", tel.home(), 10.0)
+        self.failsafe_params = await self._step(
+            "failsafe parameters", autopilot.failsafe_parameters(), 30.0
+        )
+        app.event(
+            "preflight",
+            "info",
+            f"{autopilot.flavour.value}: home {home.latitude_deg:.6f}, {home.longitude_deg:.6f}; "
+            + ", ".join(f"{k}={v}" for k, v in self.failsafe_params.items()),
+        )
+        self._to(Phase.ARM, "preflight passed")
+        await self._step("arm", autopilot.arm(), 15.0)
+        self._to(Phase.TAKEOFF, "armed")
+        await self._step("takeoff", autopilot.takeoff(self.mission.altitude_m), 15.0)
+
+        async def at_altitude() -> bool:
+            pose = app.poses.latest()
+            return pose is not None and -pose.pose_ned.down_m > self.mission.altitude_m - 0.7
+
+        await self._until("takeoff altitude", at_altitude, 90.0)
+        self._to(Phase.OFFBOARD, "at altitude")
+        await self._step("offboard", autopilot.start_offboard(BodyVelocity(0, 0, 0, 0)), 15.0)
+        self.transit_since_s = time.monotonic()
+        self._to(Phase.TRANSIT, f"{autopilot.flavour.value} offboard control active")
+        for i, target in enumerate(self.mission.targets):
+            self.target_ne_m = (target.north_m, target.east_m)
+            name = "goal" if i == len(self.mission.targets) - 1 else f"waypoint {i}"
+
+            async def arrived(t: tuple[float, float] = self.target_ne_m) -> bool:
+                pose = app.poses.latest()
+                if pose is None:
+                    return False
+                p = pose.pose_ned
+                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < self.mission.goal_tolerance_m
+
+            await self._until(f"reach {name}", arrived, 1800.0)
+            app.event("transit", "info", f"reached {name} ({target.north_m}, {target.east_m})")
+        self.reached = True
+        self._to(Phase.END_ACTION, "goal reached")
+        await self._end_action(self.mission.end_action, wait=True)
+        self._to(Phase.DONE, f"end action {self.mission.end_action} done")
+
+    async def _end_action(self, action: str, wait: bool) -> None:
+        autopilot, tel = self.app.autopilot, self.app.link.telemetry
+        await autopilot.end_action(action)
+        if action == "land" and wait:
+
+            async def disarmed() -> bool:
+                return not await tel.armed()
+
+            await self._until("landing", disarmed, 180.0, 0.25)
+
+    async def _safe_hold(self, reason: str) -> None:
+        """Hold, never raising: the way out of every error."""
+        if not self.phase.flying:
+            return
+        try:
+            async with asyncio.timeout(10.0):
+                await asyncio.shield(self.app.autopilot.hold(reason))
+        except Exception as exc:
+            log.error("hold failed: %r", exc)
+
+    async def _handle(self, interrupt: Interrupt) -> None:
+        """Carry out a failsafe; the mission ends ``aborted``."""
+        self._interrupt = None  # a later request may still interrupt what follows
+        action, reason = interrupt.action, f"{interrupt.kind}: {interrupt.reason}"
+        if action in ("hold", "abort", "link_back"):
+            await self._safe_hold(reason)
+        elif action == "end":
+            await self._safe_hold(reason)
+            self._to(Phase.END_ACTION, reason)
+            try:
+                await self._end_action(self.mission.end_action, wait=False)
+            except Exception as exc:
+                self.app.event("error", "critical", f"end action failed: {exc!r}")
+        elif action == "rtl":
+            try:
+                await self.app.autopilot.end_action("rtl")
+            except Exception as exc:
+                self.app.event("error", "critical", f"RTL failed: {exc!r}; holding")
+                await self._safe_hold(reason)
+        self._to(Phase.ABORTED, reason)
