@@ -1,8 +1,12 @@
 """DWA cycle time: vectorised NumPy against a loop-based PythonRobotics-style planner.
 
-Both score the same 1000 (v, w) samples x 30 steps on the cost maps of the
+Both score the same 1000 (v, w) samples x 30 steps with the same critics
+(progress, exposure, heading, clearance, speed) on the cost maps of the
 default worlds (or a synthetic map when no world is available), in this
-process, one after the other. Prints medians and the ratio.
+process, one after the other: once with progress as distance to the goal
+(semantic-dwa) and once along the global planner's cost-to-go field
+(hierarchical). Prints medians, the ratio and whether both chose the same
+sample. Target: a vectorised cycle within 2 ms.
 
     .venv/bin/python bench/bench_dwa.py [--repeats 30]
 """
@@ -21,6 +25,7 @@ from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, pla
 from companion.planning.costs import get_profile
 from companion.planning.dwa import DwaConfig, DwaState, dynamic_window, plan, sample_controls
 from companion.planning.dwa_reference import plan_loop
+from companion.planning.global_planner import GlobalConfig, cost_to_go
 
 WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
 
@@ -72,9 +77,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30)
     args = parser.parse_args()
     cfg = DwaConfig(samples=1000, horizon_steps=30)
-    header = "| map | samples x steps | vectorised ms | loop ms | ratio | same choice |"
+    header = "| map | progress | samples x steps | vectorised ms | loop ms | ratio | same choice |"
     print(header)
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for name, pmap in maps():
         g = pmap.grid
         state = DwaState(
@@ -82,23 +87,27 @@ def main() -> None:
         )
         target = (g.rows * g.resolution_m * 0.9, g.cols * g.resolution_m * 0.8)
         v, w = sample_controls(dynamic_window(state, cfg), cfg.samples)
-        fast, slow = [], []
-        decision = plan(state, pmap, target, cfg)
-        for _ in range(3):
-            plan(state, pmap, target, cfg)
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            decision = plan(state, pmap, target, cfg)
-            fast.append(time.perf_counter() - t0)
-        for _ in range(max(3, args.repeats // 5)):
-            t0 = time.perf_counter()
-            best, _ = plan_loop(state, pmap, target, cfg, v, w)
-            slow.append(time.perf_counter() - t0)
-        f, s = statistics.median(fast) * 1e3, statistics.median(slow) * 1e3
-        print(
-            f"| {name} | {len(v)} x {cfg.horizon_steps} | {f:.2f} | {s:.1f} | {s / f:.0f}x "
-            f"| {best == decision.chosen_index} |"
-        )
+        for label, field in (
+            ("distance", None),
+            ("field", cost_to_go(pmap, target, GlobalConfig())),
+        ):
+            fast, slow = [], []
+            decision = plan(state, pmap, target, cfg, field=field)
+            for _ in range(3):
+                plan(state, pmap, target, cfg, field=field)
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                decision = plan(state, pmap, target, cfg, field=field)
+                fast.append(time.perf_counter() - t0)
+            for _ in range(max(3, args.repeats // 10)):
+                t0 = time.perf_counter()
+                best, _ = plan_loop(state, pmap, target, cfg, v, w, target, field)
+                slow.append(time.perf_counter() - t0)
+            f, s = statistics.median(fast) * 1e3, statistics.median(slow) * 1e3
+            print(
+                f"| {name} | {label} | {len(v)} x {cfg.horizon_steps} | {f:.2f} | {s:.1f} "
+                f"| {s / f:.0f}x | {best == decision.chosen_index} |"
+            )
 
 
 if __name__ == "__main__":

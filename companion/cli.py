@@ -20,6 +20,7 @@ from pathlib import Path
 from companion.errors import CompanionError
 from companion.link import LinkConfig, VehicleLink, configure_logging
 from companion.perception import cli as perception_cli
+from companion.report import add_report_parser
 
 PLUGIN_GROUP = "companion.commands"
 
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--world", type=Path, default=None, help="site map used as the prior")
     run.add_argument("--log", type=Path, default=None, help="flight log (MCAP)")
     run.set_defaults(handler=_run_command)
+    add_report_parser(sub)
     groups = perception_cli.add_parsers(sub)
     for plugin in entry_points(group=PLUGIN_GROUP):
         plugin.load()(sub, groups)

@@ -76,6 +76,12 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
         metavar="NORTH,EAST",
         help="world metres of the mission's home (default: the start)",
     )
+    plan.add_argument(
+        "--objective",
+        choices=["progress", "paper"],
+        default="progress",
+        help="local planner objective: the critics (default) or the paper's literal G",
+    )
     plan.set_defaults(handler=_plan)
 
     gate = groups["train"].add_parser("gate", help="train the keyframe gate on flights over worlds")
@@ -112,6 +118,7 @@ def _plan(args: argparse.Namespace) -> int:
         args.altitude_m,
         mission,
         args.home,
+        args.objective,
     )
     flight, bound, dwa = report.flight, report.bound, report.dwa
     print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'plan.png'}")

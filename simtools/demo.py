@@ -20,9 +20,10 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from companion.core.sitemap import World, load_world
 from companion.runtime.app import RunOptions, RunResult, run
 from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from mission.model import Mission, load_mission
+from simtools.relays import RelayedSetpoint, TcpRelay, UdpRelay
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +51,7 @@ class DemoResult:
     unreliable_m: float
     truth_log: Path
     flight_log: Path
+    setpoints_at_vehicle: tuple[RelayedSetpoint, ...] = ()
 
     def line(self) -> str:
         return (
@@ -167,6 +170,31 @@ def demo_config() -> AppConfig:
     return replace(AppConfig(), segmentation_weights=WEIGHTS_DIR / "canh-sim.onnx")
 
 
+@dataclass(frozen=True)
+class FlightHandles:
+    """What a fault-injecting coroutine can reach while the flight runs."""
+
+    truth_log: Path
+    mavlink: UdpRelay
+    camera: TcpRelay
+
+    def truth_rows(self) -> list[dict[str, str]]:
+        """The truth log so far (the mock flushes every row)."""
+        import csv
+
+        if not self.truth_log.exists():
+            return []
+        with self.truth_log.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+    def mode(self) -> str | None:
+        rows = self.truth_rows()
+        return rows[-1]["mode"] if rows else None
+
+
+During = Callable[[FlightHandles], Coroutine[Any, Any, None]]
+
+
 async def run_demo(
     mission_path: Path,
     flavour: str,
@@ -177,41 +205,59 @@ async def run_demo(
     config: AppConfig | None = None,
     mock_args: tuple[str, ...] = (),
     mission: Mission | None = None,
+    during: During | None = None,
 ) -> DemoResult:
     """Fly ``mission_path`` over ``world`` with the whole pipeline; write the logs
-    and the report into ``out_dir``."""
+    and the report into ``out_dir``.
+
+    MAVLink and the camera pass through relays (:mod:`simtools.relays`), so that
+    ``during`` (a coroutine run beside the flight) can cut the link or kill the
+    camera; the relays also see the setpoints as they reach the vehicle.
+    """
     mission = mission or load_mission(mission_path)
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     truth_log = out_dir / "truth.csv"
     flight_log = out_dir / "flight.mcap"
-    mavlink_port, camera_port = free_port(), free_port(socket.SOCK_STREAM)
+    vehicle_port, companion_port = free_port(), free_port()
+    camera_port = free_port(socket.SOCK_STREAM)
     # The mock's readiness is shortened (a real ArduCopter takes 30-40 s): the
     # demo is about the companion, not about waiting for an EKF.
     ready = ("--estimator-ready-s", "2")
-    async with mock_process(
-        flavour,
-        mavlink_port,
-        camera_port,
-        truth_log,
-        world,
-        world_home_ne_m,
-        (*ready, *mock_args),
-    ):
-        print(
-            f"mock {flavour} vehicle over {world.name} (camera :{camera_port}); "
-            f"companion flying {mission.name} ({mission.planner})",
-            flush=True,
-        )
-        options = RunOptions(
-            f"udpin://127.0.0.1:{mavlink_port}",
-            f"http://127.0.0.1:{camera_port}/stream.mjpg",
-            mission,
-            config or demo_config(),
-            world if prior else None,
-            flight_log,
-        )
-        never: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        result = await run(options, never)
+    with UdpRelay(vehicle_port, companion_port) as mavlink_relay:
+        async with mock_process(
+            flavour,
+            vehicle_port,
+            camera_port,
+            truth_log,
+            world,
+            world_home_ne_m,
+            (*ready, *mock_args),
+        ):
+            with TcpRelay(camera_port) as camera_relay:
+                print(
+                    f"mock {flavour} vehicle over {world.name} (camera :{camera_port}); "
+                    f"companion flying {mission.name} ({mission.planner})",
+                    flush=True,
+                )
+                options = RunOptions(
+                    f"udpin://127.0.0.1:{companion_port}",
+                    f"http://127.0.0.1:{camera_relay.port}/stream.mjpg",
+                    mission,
+                    config or demo_config(),
+                    world if prior else None,
+                    flight_log,
+                )
+                never: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+                handles = FlightHandles(truth_log, mavlink_relay, camera_relay)
+                async with asyncio.TaskGroup() as tg:
+                    flight = tg.create_task(run(options, never), name="companion")
+                    if during is not None:
+                        injector = tg.create_task(during(handles), name="during")
+                        flight.add_done_callback(lambda _: injector.cancel())
+                result = flight.result()
+                # The vehicle lives on after the companion exits: let the truth log
+                # (a row every 0.1 s) record what the last command made of it.
+                await asyncio.sleep(1.5)
     site = load_world(world)
     flight_m, unreliable_m = truth_distances(truth_log, site, world_home_ne_m)
     from companion.report import write_report
@@ -219,7 +265,15 @@ async def run_demo(
 
     records = list(read_log(flight_log))
     write_report(records, out_dir, site, world_home_ne_m, title=f"companion demo: {mission.name}")
-    return DemoResult(result, result.reached, flight_m, unreliable_m, truth_log, flight_log)
+    return DemoResult(
+        result,
+        result.reached,
+        flight_m,
+        unreliable_m,
+        truth_log,
+        flight_log,
+        tuple(mavlink_relay.setpoints),
+    )
 
 
 def default_out_dir() -> Path:

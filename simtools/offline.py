@@ -22,6 +22,7 @@ from companion.planning.costmap import (
     static_layer,
 )
 from companion.planning.costs import CostProfile, get_profile
+from companion.planning.dwa import DwaConfig
 from companion.planning.planner import PlannerConfig
 from mission.model import Mission, PointNE
 from simtools.simulate import Flight, fly
@@ -213,19 +214,22 @@ def run_plan(
     altitude_m: float = DEFAULT_ALTITUDE_M,
     mission: Mission | None = None,
     home_ne_m: tuple[float, float] | None = None,
+    objective: str = "progress",
 ) -> PlanReport:
     """Fly ``planner`` from start to goal over the world (and dwa beside it, for the
     avoided share); write trajectory.csv and plan.png.
 
     ``mission``'s geofence and no-fly polygons become obstacles, placed with home at
-    ``home_ne_m`` (world metres; default the start).
+    ``home_ne_m`` (world metres; default the start). ``objective`` names the local
+    planner's objective (``progress``, or the paper's literal ``paper``).
     """
     world = load_world(world_dir)
     static = None
     if mission is not None:
         static = mission_obstacles(world, mission, home_ne_m or start)
     site = prepare_site(world, profile_name, altitude_m, static)
-    report = evaluate(site, start, goal, planner, max_time_s)
+    config = PlannerConfig(dwa=DwaConfig(objective=objective))
+    report = evaluate(site, start, goal, planner, max_time_s, config=config)
     out.mkdir(parents=True, exist_ok=True)
     write_trajectory(report.flight, out / "trajectory.csv")
     draw(world, report.flight, start, goal, str(out / "plan.png"), report.bound.path_ne_m)

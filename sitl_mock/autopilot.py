@@ -445,9 +445,15 @@ class Autopilot:
         """
         if mode is None:
             if self.flavour is Flavour.ARDUPILOT:
-                self._text(SEVERITY_WARNING, f"No such mode {number if number is not None else ''}")
+                self._text(
+                    SEVERITY_WARNING, "No such mode" + ("" if number is None else f" {number}")
+                )
                 return MAV_RESULT_FAILED
             return MAV_RESULT_DENIED
+        if mode == self._mode:
+            # Both autopilots accept the mode they are in and change nothing (a
+            # takeoff in GUIDED goes on when a client asks for GUIDED again).
+            return MAV_RESULT_ACCEPTED
         if self.flavour is Flavour.ARDUPILOT:
             # Copter::set_mode skips the mode's checks while disarmed: the arming
             # checks catch what they would have caught.

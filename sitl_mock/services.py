@@ -285,7 +285,11 @@ class MavlinkServices:
         if command == c.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = _int(p[0], -1)
             interval = self.interval_s(channel.link_index, msg_id)
-            us = -1 if math.isinf(interval) else int(interval * 1e6)
+            # MESSAGE_INTERVAL: -1 a stream that is off, 0 one the vehicle cannot send.
+            if not self._streamable(msg_id):
+                us = 0
+            else:
+                us = -1 if math.isinf(interval) else int(interval * 1e6)
             channel.send(channel.mav.message_interval_encode(max(msg_id, 0), us))
             return MAV_RESULT_ACCEPTED
         if command == c.MAV_CMD_REQUEST_MESSAGE:

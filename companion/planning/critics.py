@@ -204,8 +204,8 @@ class CriticWeights:
         )
 
 
-# A second over cost-1 ground priced as the global planner prices the metres flown in
-# it: k * v_max = 10 * 4 m/s.
+# A second over cost-1 ground priced as the global planner prices the metres flown over
+# it at cruise: k * v_max = 20 * 4 m/s (GlobalConfig.cost_weight, DwaConfig.max_speed_m_s).
 PROGRESS_WEIGHTS = CriticWeights(progress=1.0, exposure=80.0, heading=2.0, clearance=2.0, speed=1.0)
 # The paper's a, b, c (as the earlier planner had them) and e per step of the sum.
 PAPER_WEIGHTS = CriticWeights(heading=1.0, clearance=0.2, speed=0.6, paper_cost=0.05)

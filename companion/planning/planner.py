@@ -19,15 +19,18 @@ when one is in use, else distance to the goal); when it has not improved by
      per-second price, which from a standstill at the edge of ground that
      cannot be avoided makes every slow entry look worse than waiting (the
      acceleration limit keeps the first rollouts slow).
-``hierarchical`` starts at level 2 (it already follows the path).
+``hierarchical`` starts at level 2 (it already follows the path). An
+objective without a progress critic (``paper``) recovers with the default
+critics, which can follow the field.
 While recovering from standstill, the vehicle first turns in place toward
 where the path leaves (a spin): a hovering vehicle's rollouts are too short
 to see past a ridge of the field, e.g. the nearest way off a road that lies
 to its side.
 A recovery ends once the vehicle has made ``exit_progress_m`` along the field
 *and* stands on ground cheaper than ``exit_cost`` (ending it in the middle of
-a water crossing would let the local planner turn back). A cycle in which no rollout is admissible rotates
-in place toward the target (a rotation cannot collide) instead of hovering.
+a water crossing would let the local planner turn back). A cycle in which no
+rollout is admissible rotates in place toward the target (a rotation cannot
+collide) instead of hovering.
 
 A goal on unreliable ground is still reached: the exposure critics do not
 count ground within ``goal_exempt_m`` of the goal (:mod:`critics`), and the
@@ -129,7 +132,8 @@ class PlannerState:
     ``field``/``planned_on``/``last_plan_s``: the last global search, the map it
     was made on and when (s). ``best_togo``/``best_togo_s``: the best to-go
     measure so far and when it was reached; ``measure`` which measure that is
-    ("field" or "distance"). ``recovery_level`` 0 (none) or 1 (recovering); ``recovery_entry_togo`` the measure when it started;
+    ("field" or "distance"). ``recovery_level`` 0 (none), 1 or 2 (module
+    docstring); ``recovery_entry_togo`` the measure when it started;
     ``recoveries`` how many have started.
     """
 
@@ -228,7 +232,14 @@ def step(
     t0 = clock()
     global_s = t0 - t_global
 
-    local = cfg.local.without_exposure if level >= 2 else cfg.local
+    local = cfg.local
+    if level >= 1 and local.critic_weights.progress == 0:
+        # An objective without a progress critic (the paper's) cannot follow the
+        # field: the recovery flies the default critics (plain for dwa).
+        local = replace(local, objective="progress", weights=None)
+        local = local.plain if cfg.kind == "dwa" else local
+    if level >= 2:
+        local = local.without_exposure
     near_goal = math.hypot(target[0] - goal[0], target[1] - goal[1]) < 1e-6
     samples = state.samples or local.samples
     decision = plan(

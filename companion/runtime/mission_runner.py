@@ -189,7 +189,12 @@ class MissionRunner:
 
     async def _fly(self) -> None:
         app, autopilot, tel = self.app, self.app.autopilot, self.app.link.telemetry
-        self._to(Phase.PREFLIGHT, "connected")
+
+        async def stamped() -> bool:
+            # The first stamped telemetry fixes the vehicle clock every log entry uses.
+            return app.clock.offset_s is not None and app.poses.latest() is not None
+
+        await self._until("first position and attitude", stamped, 30.0)
 
         async def healthy() -> bool:
             return bool(await tel.health_all_ok())

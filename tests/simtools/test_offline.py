@@ -11,9 +11,9 @@ import pytest
 from companion.cli import main
 from companion.core.sitemap import load_world
 from companion.planning.planner import PlannerConfig
+from mission.model import parse_mission
 from simtools.cli import default_worlds
 from simtools.offline import evaluate, mission_obstacles, prepare_site
-from mission.model import parse_mission
 
 # Three start/goal pairs per default world (world metres), across the site.
 PAIRS = {

@@ -116,7 +116,9 @@ def test_ardupilot_takeoff_fails_without_a_text_when_disarmed_or_outside_guided(
     assert f.drain() == []
     assert f.mode("GUIDED") == MAV_RESULT_ACCEPTED
     assert f.ap.takeoff(5.0) == MAV_RESULT_ACCEPTED
-    f.run(8.0)
+    f.run(1.0)
+    assert f.mode("GUIDED") == MAV_RESULT_ACCEPTED  # the mode it is in: the climb goes on
+    f.run(7.0)
     assert f.truth.altitude_m == pytest.approx(5.0, abs=0.2)
     assert f.ap.takeoff(8.0) == MAV_RESULT_FAILED  # already flying
 

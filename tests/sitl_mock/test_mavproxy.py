@@ -92,7 +92,7 @@ def test_mavproxy_lists_parameters(tmp_path: Path, flavour: str, override: tuple
                 proc.wait(15.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
-        expected = [spec.name for spec in specs_for(Flavour(flavour))]
+        expected = [spec.name for spec in specs_for(Flavour(flavour), links=len(cfg.links))]
         assert f"Received {len(expected)} parameters" in lines
         assert any("online system 1" in line for line in lines)
         saved = {}

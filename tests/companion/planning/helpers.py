@@ -46,7 +46,7 @@ def band_map(
     n = int(size_m / resolution_m)
 
     def cells(a: float, b: float) -> slice:
-        return slice(int(round(a / resolution_m)), int(round(b / resolution_m)))
+        return slice(round(a / resolution_m), round(b / resolution_m))
 
     rows = cells(*band_north_m)
     cost = np.full((n, n), 0.1, np.float32)
@@ -55,5 +55,10 @@ def band_map(
         cost[rows, cells(*gap_east_m)] = 0.1
     grid = GridSpec(0.0, 0.0, resolution_m, n, n)
     return planning_map_from_cost(
-        grid, cost, np.zeros((n, n), bool), None, get_profile("default"), CostMapConfig(inflation_m=1.0)
+        grid,
+        cost,
+        np.zeros((n, n), bool),
+        None,
+        get_profile("default"),
+        CostMapConfig(inflation_m=1.0),
     )

@@ -13,7 +13,6 @@ from companion.planning.costmap import map_changed_fraction
 from companion.planning.dwa import DwaState
 from companion.planning.global_planner import (
     GlobalConfig,
-    cost_to_go,
     lookahead_point,
     path_from,
     plan_path,

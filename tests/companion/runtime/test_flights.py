@@ -1,0 +1,224 @@
+"""``companion run`` end to end: the mock vehicle in its own process over the Baxall
+world, MAVLink over UDP and the MJPEG camera over HTTP (both through relays that
+can fail on purpose), the whole pipeline in this process.
+
+Each test flies a short crossing (about 85 m at 4 m/s, 15 m up) with a no-fly
+square across the straight line, and checks the outcome against the mock's truth
+log, what reached the vehicle's socket, and the flight log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+import companion.runtime.app as app_module
+from companion.runtime.config import AppConfig, FailsafeConfig
+from companion.runtime.flightlog import read_log
+from mission.model import Mission, PointNE, parse_mission, point_in_polygon
+from simtools.demo import DemoResult, FlightHandles, demo_config, run_demo
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+NO_FLY = [[26.0, 24.0], [26.0, 36.0], [34.0, 36.0], [34.0, 24.0]]
+FENCE = [[-8.0, -8.0], [-8.0, 75.0], [75.0, 75.0], [75.0, -8.0]]
+
+
+def crossing(planner: str = "hierarchical", end_action: str = "hold") -> Mission:
+    return parse_mission(
+        f"""
+name: test-crossing
+altitude_m: 15
+cruise_m_s: 4
+planner: {planner}
+cost_profile: baxall
+goal: [60, 60]
+goal_tolerance_m: 3
+geofence: {{polygon: {FENCE}, max_altitude_m: 40}}
+no_fly: [{NO_FLY}]
+end_action: {end_action}
+"""
+    )
+
+
+def fast_config(**failsafe: float) -> AppConfig:
+    return replace(demo_config(), failsafe=replace(FailsafeConfig(), **failsafe))
+
+
+async def fly(
+    tmp_path: Path, flavour: str, mission: Mission, config: AppConfig | None = None, **kw: object
+) -> DemoResult:
+    return await run_demo(
+        Path("unused.yaml"),
+        flavour,
+        tmp_path,
+        mission=mission,
+        config=config or fast_config(),
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def truth_track(result: DemoResult) -> list[tuple[float, float, float, str]]:
+    import csv
+
+    with result.truth_log.open(newline="") as f:
+        return [
+            (
+                float(r["true_north_m"]),
+                float(r["true_east_m"]),
+                -float(r["true_down_m"]),
+                r["mode"],
+            )
+            for r in csv.DictReader(f)
+        ]
+
+
+async def wait_for_mode(handles: FlightHandles, modes: tuple[str, ...], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if handles.mode() in modes:
+            return
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"mode never became {modes}; last {handles.mode()}")
+
+
+OFFBOARD = ("OFFBOARD", "GUIDED")
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_the_pipeline_flies_the_crossing_around_the_no_fly_zone(
+    tmp_path: Path, flavour: str
+) -> None:
+    mission = crossing()
+    result = await fly(tmp_path, flavour, mission)
+    assert result.run.mission_state == "done", result.run.events
+    track = truth_track(result)
+    end_n, end_e, _, _ = track[-1]
+    # The truth, not the estimate: within the tolerance plus the drift the mock adds.
+    assert math.hypot(end_n - 60.0, end_e - 60.0) < 3.0 + 2.0
+    zone = tuple(PointNE(n, e) for n, e in NO_FLY)
+    fence = tuple(PointNE(n, e) for n, e in FENCE)
+    assert not any(point_in_polygon(PointNE(n, e), zone) for n, e, _, _ in track)
+    assert all(point_in_polygon(PointNE(n, e), fence) for n, e, _, _ in track)
+    assert max(alt for _, _, alt, _ in track) < 40.0
+    # Setpoints as they reached the vehicle's socket, while it flew under the companion.
+    times = [s.time_s for s in result.setpoints_at_vehicle]
+    assert len(times) > 100
+    gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
+    assert max(gaps_ms) < 100.0, max(gaps_ms)
+    assert result.run.keyframes > 0 and result.run.keyframes <= result.run.frames
+
+
+async def test_a_dead_camera_means_zero_velocity_then_the_end_action(tmp_path: Path) -> None:
+    stopped: list[float] = []
+
+    async def kill_camera(handles: FlightHandles) -> None:
+        await wait_for_mode(handles, OFFBOARD, 90.0)
+        await asyncio.sleep(4.0)  # flying by now
+        handles.camera.stop()
+        assert handles.camera.stopped_at_s is not None
+        stopped.append(handles.camera.stopped_at_s)
+
+    config = fast_config(camera_end_after_s=4.0)
+    mission = crossing(end_action="land")
+    result = await fly(tmp_path, "px4", mission, config, during=kill_camera)
+    assert stopped, "the camera was never stopped"
+    t_stop = stopped[0]
+    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_stop]
+    moving_before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_stop][-20:]
+    assert any(s.horizontal_m_s > 0.5 for s in moving_before), "it was not flying"
+    first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
+    assert first_zero - t_stop < 1.1
+    # From then on the companion only ever asks for zero horizontal velocity.
+    assert all(s.horizontal_m_s < 1e-3 for s in after if s.time_s >= first_zero)
+    assert result.run.mission_state == "aborted"
+    assert any("camera" in e for e in result.run.events)
+    assert "AUTO.LAND" in {m for *_, m in truth_track(result)}
+
+
+async def test_a_stalled_planner_means_zero_velocity_within_the_ttl(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_step = app_module.planner_step
+    stall = threading.Event()
+    release = threading.Event()
+    last_return: list[float] = []
+    calls = [0]
+
+    def stalling_step(*args: object, **kw: object) -> object:
+        calls[0] += 1
+        if calls[0] > 60:  # about six seconds into the transit
+            stall.set()
+            release.wait(30.0)
+        out = real_step(*args, **kw)  # type: ignore[arg-type]
+        if not stall.is_set():
+            last_return.append(time.monotonic())
+        return out
+
+    monkeypatch.setattr(app_module, "planner_step", stalling_step)
+    config = fast_config()
+    try:
+        result = await fly(tmp_path, "px4", crossing(), config)
+    finally:
+        release.set()
+    assert stall.is_set(), "the planner never stalled"
+    t_last = last_return[-1]
+    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
+    first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
+    assert first_zero - t_last < config.failsafe.command_ttl_s + 0.1
+    assert result.run.mission_state == "aborted"
+    assert any("planner stalled" in e for e in result.run.events)
+
+
+async def test_a_cut_link_stops_commanding_and_the_vehicle_holds_when_it_is_back(
+    tmp_path: Path,
+) -> None:
+    cut_at: list[float] = []
+
+    async def cut(handles: FlightHandles) -> None:
+        await wait_for_mode(handles, OFFBOARD, 90.0)
+        await asyncio.sleep(3.0)
+        cut_at.append(time.monotonic())
+        handles.mavlink.cut(5.0)
+
+    result = await fly(tmp_path, "px4", crossing(), during=cut)
+    assert cut_at
+    events = result.run.events
+    assert any(e.startswith("link lost") for e in events), events
+    assert result.run.mission_state == "aborted"
+    # The companion sent nothing while it saw the link down.
+    records = list(read_log(result.flight_log))
+    lost = [
+        r.time_s
+        for r in records
+        if r.channel == "/mission" and r.payload["to_state"] == "link_lost"
+    ]
+    ended = [
+        r.time_s for r in records if r.channel == "/mission" and r.payload["to_state"] == "aborted"
+    ]
+    assert lost and ended
+    sent_meanwhile = [
+        r
+        for r in records
+        if r.channel == "/setpoints" and lost[0] + 0.1 < r.time_s < ended[0] - 2.0
+    ]
+    assert sent_meanwhile == []
+    # Back on the link, the vehicle was told to hold: the truth log ends in HOLD.
+    assert truth_track(result)[-1][3] == "AUTO.LOITER"
+
+
+async def test_low_battery_returns_to_launch(tmp_path: Path) -> None:
+    config = fast_config(low_battery_pct=93.0)
+    result = await fly(
+        tmp_path, "px4", crossing(), config, mock_args=("--param", "BAT1_CAPACITY=600")
+    )
+    assert result.run.mission_state == "aborted"
+    assert any(e.startswith("low battery") for e in result.run.events), result.run.events
+    assert "AUTO.RTL" in {m for *_, m in truth_track(result)}
