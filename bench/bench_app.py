@@ -2,7 +2,8 @@
 
 Starts the mock autopilot in its own process over the Baxall world with its
 downward camera, as ``simtools.demo.run_demo`` does (``mock_process``,
-``demo_config``, the mock's estimator ready after 2 s), and flies a short
+``demo_config``, the mock's estimator ready after 2 s; without the demo's
+fault-injection relays, which would add a hop to every message), and flies a short
 mission (about 40 m at 15 m, ``end_action: hold``) with
 ``companion.runtime.app.run``, twice in this process: the shipped configuration
 (the learned keyframe gate) and the baseline ``gate: always`` (every frame
@@ -16,6 +17,12 @@ segmented). Then reads each flight log and prints, beside the targets:
     planning cycle read; cycle k publishes command version k) and
     ``Application.setpoint_for`` (which command version each setpoint was
     computed from, at what vehicle time). Nothing of the application changes.
+    The p50 of each stage is printed below it: capture -> perception step
+    begins (transport, waiting for the pose at capture time, worker busy), the
+    step, map published -> first planning cycle reading it begins (the 10 Hz
+    tick), cycle begins -> setpoint computed (the cycle, then the 20 Hz tick:
+    both loops keep a fixed phase to each other, so this stage is nearly
+    constant within a flight and changes from flight to flight).
   - ``log rule``: from the flight log alone, as far as it allows. The map
     holding keyframe k is published right after its ``/keyframes`` record
     (``time_s``); the first ``/planner`` record whose ``time_s`` is later is
@@ -111,59 +118,73 @@ def percentile(values: list[float], q: float) -> float | None:
 
 @dataclass
 class Probe:
-    """What the wrappers saw during one flight. Vehicle times in seconds.
+    """What the wrappers saw during one flight. ``_s``: vehicle seconds; ``_mono``:
+    this computer's monotonic seconds (mapped to vehicle time with the app's clock).
 
     Attributes:
-        map_capture_s: id of each keyframe's planning map -> that keyframe's capture time.
-        cycle_map_capture_s: per planner cycle (index k-1 for command version k), the
-            capture time of the newest keyframe in the map it read (None: the initial map).
-        cycle_pose_s: per planner cycle, the vehicle time of its pose.
-        setpoints: (vehicle time, command version or None, source) per setpoint computed.
-        steps_s: (start, end) perf_counter seconds of each perception worker call.
+        keyframes: (capture_s, step start_mono, step end_mono) of each keyframe; its
+            map is published right after the step ends.
+        map_capture_s: id of each keyframe's planning map -> that keyframe's capture
+            time (an id is reused once its map is gone: only a live map is looked up).
+        cycles: per planner cycle (index k-1 made command version k): the capture time
+            of the newest keyframe in the map it read (None: the initial, empty map),
+            the vehicle time of its pose, and when the cycle's computation began (mono).
+        setpoints: (mono, vehicle time, command version or None, source) per setpoint
+            computed.
+        steps_mono: (start, end) of each perception worker call.
         gate_seg_ms: gate_ms + segment_ms of each perception call, ms.
+        app: the flight's Application (seen by the setpoint wrapper).
     """
 
+    keyframes: list[tuple[float, float, float]] = field(default_factory=list)
     map_capture_s: dict[int, float] = field(default_factory=dict)
-    cycle_map_capture_s: list[float | None] = field(default_factory=list)
-    cycle_pose_s: list[float] = field(default_factory=list)
-    setpoints: list[tuple[float, int | None, str]] = field(default_factory=list)
-    steps_s: list[tuple[float, float]] = field(default_factory=list)
+    cycles: list[tuple[float | None, float, float]] = field(default_factory=list)
+    setpoints: list[tuple[float, float, int | None, str]] = field(default_factory=list)
+    steps_mono: list[tuple[float, float]] = field(default_factory=list)
     gate_seg_ms: list[float] = field(default_factory=list)
+    app: Application | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 @contextmanager
 def instrumented(probe: Probe) -> Iterator[None]:
-    """Wrap the three module-level callables the pipeline goes through; restore them."""
+    """Wrap the three callables the pipeline goes through (looked up at each call by
+    app.py, so the wrappers see every call); restore them on exit."""
     perception_step: Callable[..., Any] = app_module._perception_step
     planner_step: Callable[..., Any] = app_module.planner_step  # type: ignore[attr-defined]
     setpoint_for: Callable[..., Any] = Application.setpoint_for
 
     def timed_perception(*args: Any) -> Any:
-        t0 = time.perf_counter()
+        # _perception_step(state, frame_bgr, pose, time_s, gate, segmenter, config, previous)
+        t0 = time.monotonic()
         out = perception_step(*args)
-        t1 = time.perf_counter()
+        t1 = time.monotonic()
         _, result, fresh = out
+        capture_s = float(args[3])
         with probe.lock:
-            probe.steps_s.append((t0, t1))
+            probe.steps_mono.append((t0, t1))
             probe.gate_seg_ms.append(result.gate_ms + (result.segment_ms or 0.0))
             if fresh is not None:
-                probe.map_capture_s[id(fresh)] = float(args[3])  # time_s: the capture time
+                probe.map_capture_s[id(fresh)] = capture_s
+                probe.keyframes.append((capture_s, t0, t1))
         return out
 
     def traced_planner(*args: Any, **kwargs: Any) -> Any:
         inputs = args[1]  # step(state, inputs, cfg, ...)
         with probe.lock:
-            probe.cycle_map_capture_s.append(probe.map_capture_s.get(id(inputs.pmap)))
-            probe.cycle_pose_s.append(float(inputs.time_s))
+            probe.cycles.append(
+                (probe.map_capture_s.get(id(inputs.pmap)), float(inputs.now_s), time.monotonic())
+            )
         return planner_step(*args, **kwargs)
 
     def traced_setpoint(self: Application, now_s: float) -> Any:
         out = setpoint_for(self, now_s)
+        probe.app = self
         cmd = self.commands.peek()
         vehicle_s = self.clock.to_vehicle(now_s)
         if vehicle_s is not None:
-            probe.setpoints.append((vehicle_s, None if cmd is None else cmd.version, out[1]))
+            version = None if cmd is None else cmd.version
+            probe.setpoints.append((now_s, vehicle_s, version, out[1]))
         return out
 
     app_module._perception_step = timed_perception  # type: ignore[assignment]
@@ -177,37 +198,62 @@ def instrumented(probe: Probe) -> Iterator[None]:
         Application.setpoint_for = setpoint_for  # type: ignore[method-assign]
 
 
-def instrumented_latencies_ms(probe: Probe) -> tuple[list[float], int]:
-    """Capture -> first planner setpoint made from a map holding that keyframe, ms, for
-    keyframes captured while the planner ran; and how many never got there."""
-    cycles = probe.cycle_map_capture_s
-    if not cycles:
+@dataclass(frozen=True)
+class Latency:
+    """One keyframe's way to the vehicle, ms: capture -> perception step begins (frame
+    transport, waiting for the pose at capture time, the worker busy), the step
+    (gate, segmentation, fusion, planning map), map published -> the first planning
+    cycle that reads it begins, that cycle begins -> the first setpoint made from its
+    command (or a later one) is computed. ``total_ms`` is capture -> that setpoint."""
+
+    total_ms: float
+    to_step_ms: float
+    step_ms: float
+    to_cycle_ms: float
+    to_setpoint_ms: float
+
+
+def instrumented_latencies(probe: Probe) -> tuple[list[Latency], int]:
+    """Capture -> first planner setpoint made from a map holding that keyframe, for the
+    keyframes captured while the planner ran; and how many never got that far."""
+    cycles, app = probe.cycles, probe.app
+    if not cycles or app is None:
         return [], 0
-    first_cycle_s, last_cycle_s = probe.cycle_pose_s[0], probe.cycle_pose_s[-1]
-    captures = sorted(c for c in probe.map_capture_s.values() if first_cycle_s <= c <= last_cycle_s)
-    out: list[float] = []
+    clock = app.clock
+    first_s, last_s = cycles[0][1], cycles[-1][1]
+    out: list[Latency] = []
     missed = 0
-    for capture_s in captures:
+    for capture_s, step0, step1 in probe.keyframes:
+        if not first_s <= capture_s <= last_s:
+            continue
         # maps are cumulative: any map whose newest keyframe is this one or later holds it
-        version = next(
-            (k + 1 for k, m in enumerate(cycles) if m is not None and m >= capture_s), None
-        )
+        k = next((k for k, c in enumerate(cycles) if c[0] is not None and c[0] >= capture_s), None)
         hit = (
             None
-            if version is None
+            if k is None
             else next(
                 (
-                    t
-                    for t, v, source in probe.setpoints
-                    if source == "planner" and v is not None and v >= version
+                    (mono, vehicle_s)
+                    for mono, vehicle_s, v, source in probe.setpoints
+                    if source == "planner" and v is not None and v >= k + 1
                 ),
                 None,
             )
         )
-        if hit is None:
+        step0_s = clock.to_vehicle(step0)
+        if hit is None or k is None or step0_s is None:
             missed += 1
-        else:
-            out.append((hit - capture_s) * 1000.0)
+            continue
+        cycle0 = cycles[k][2]
+        out.append(
+            Latency(
+                (hit[1] - capture_s) * 1000.0,
+                (step0_s - capture_s) * 1000.0,
+                (step1 - step0) * 1000.0,
+                (cycle0 - step1) * 1000.0,
+                (hit[0] - cycle0) * 1000.0,
+            )
+        )
     return out, missed
 
 
@@ -319,8 +365,9 @@ class Figures:
     name: str
     result: RunResult
     wall_s: float
-    latency_ms: list[float]
+    latency: list[Latency]
     latency_missed: int
+    frames_without_pose: int
     log_latency_ms: list[float]
     intervals_ms: list[float]
     busy_step: float | None
@@ -365,11 +412,11 @@ async def fly(
     peak = peak_rss_mb() if have_hwm else None
     records = await asyncio.to_thread(lambda: list(read_log(flight_log)))
     window = transit_window_s(records)
-    latency, missed = instrumented_latencies_ms(probe)
+    latency, missed = instrumented_latencies(probe)
     busy_step = busy_gate_seg = busy_log = None
-    if probe.steps_s:
-        span_s = probe.steps_s[-1][1] - probe.steps_s[0][0]
-        busy_step = sum(b - a for a, b in probe.steps_s) / span_s
+    if probe.steps_mono:
+        span_s = probe.steps_mono[-1][1] - probe.steps_mono[0][0]
+        busy_step = sum(b - a for a, b in probe.steps_mono) / span_s
         busy_gate_seg = sum(probe.gate_seg_ms) / 1000.0 / span_s
     seg_ms, seg_span_s = log_segment_ms(records)
     if seg_span_s > 0:
@@ -380,6 +427,7 @@ async def fly(
         wall_s,
         latency,
         missed,
+        0 if probe.app is None else probe.app.frames_without_pose,
         [] if window is None else log_rule_latencies_ms(records, window),
         [] if window is None else setpoint_intervals_ms(records, window),
         busy_step,
@@ -405,11 +453,20 @@ def _check(x: float | None, target: float) -> str:
 
 def report(candidate: Figures, baseline: Figures) -> str:
     """A fixed-width table: figure, target, candidate (with its verdict), baseline."""
+
+    def lat(f: Figures, q: float, part: str = "total_ms") -> float | None:
+        return percentile([getattr(x, part) for x in f.latency], q)
+
     rows: list[tuple[str, str, Callable[[Figures], float | None], float | None, int]] = [
-        ("capture->setpoint p50, ms (instrumented)", "", lambda f: percentile(f.latency_ms, 50),
-         None, 1),
+        ("capture->setpoint p50, ms (instrumented)", "", lambda f: lat(f, 50), None, 1),
         ("capture->setpoint p95, ms (instrumented)", f"<= {TARGET_LATENCY_P95_MS:.0f}",
-         lambda f: percentile(f.latency_ms, 95), TARGET_LATENCY_P95_MS, 1),
+         lambda f: lat(f, 95), TARGET_LATENCY_P95_MS, 1),
+        ("  p50 capture -> step begins, ms", "", lambda f: lat(f, 50, "to_step_ms"), None, 1),
+        ("  p50 perception step, ms", "", lambda f: lat(f, 50, "step_ms"), None, 1),
+        ("  p50 map published -> cycle begins, ms", "", lambda f: lat(f, 50, "to_cycle_ms"),
+         None, 1),
+        ("  p50 cycle begins -> setpoint, ms", "", lambda f: lat(f, 50, "to_setpoint_ms"),
+         None, 1),
         ("capture->setpoint p50, ms (log rule)", "", lambda f: percentile(f.log_latency_ms, 50),
          None, 1),
         ("capture->setpoint p95, ms (log rule)", f"<= {TARGET_LATENCY_P95_MS:.0f}",
@@ -440,7 +497,8 @@ def report(candidate: Figures, baseline: Figures) -> str:
         r = f.result
         lines.append(
             f"{f.name}: {r.line()} frames_dropped={r.frames_dropped} wall_s={f.wall_s:.1f} "
-            f"latency_n={len(f.latency_ms)} (never reached a setpoint: {f.latency_missed}) "
+            f"frames_without_pose={f.frames_without_pose} "
+            f"latency_n={len(f.latency)} (never reached a setpoint: {f.latency_missed}) "
             f"log_rule_n={len(f.log_latency_ms)} setpoints_n={len(f.intervals_ms) + 1}"
         )
     return "\n".join(lines)

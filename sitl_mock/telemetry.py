@@ -8,11 +8,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.core import geodesy
 from sitl_mock.dynamics import VehicleState
 from sitl_mock.estimation import EstimateError
 from sitl_mock.modes import Behaviour, Flavour, Mode
-
-EARTH_RADIUS_M = 6_378_137.0
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
@@ -170,8 +169,6 @@ def ned_to_geodetic(
     """
     # Imported here to keep this edit inside the function while telemetry.py is rewritten;
     # the import belongs at the top of the module.
-    from companion.core import geodesy
-
     return geodesy.ned_to_geodetic(north_m, east_m, down_m, lat0_deg, lon0_deg, alt0_m)
 
 

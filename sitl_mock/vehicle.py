@@ -175,6 +175,7 @@ class MockVehicle:
                 self.placement,
                 config.camera.camera if config.camera else CameraModel(),
                 seed=config.drift_seed,
+                drag_per_s=config.limits.drag_per_s,
             )
         self._error_model: EstimationErrorModel = error_model or ZeroError()
         self.camera_server: CameraServer | None = None

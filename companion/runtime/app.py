@@ -532,7 +532,7 @@ class Application:
         deadline = loop.time() + wait_s
         while True:
             pose = self.poses.at(time_s)
-            newest = self.poses.newest_time_s()
+            newest = self.poses.covered_until_s()
             if pose is not None or newest is None or newest > time_s:
                 return pose  # found, or the time is older than the history
             if loop.time() > deadline:
@@ -562,9 +562,18 @@ class Application:
         state = PlannerState()
         period = 1.0 / self.config.planner_rate_hz
         next_tick = loop.time()
+        map_version = 0
         while True:
-            next_tick += period
-            await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            # A cycle runs on its 10 Hz tick or as soon as a new map is published,
+            # whichever comes first: a keyframe reaches a setpoint without waiting
+            # out the tick.
+            next_tick = max(next_tick + period, loop.time())
+            try:
+                async with asyncio.timeout_at(next_tick):
+                    map_version = (await self.maps.wait_newer(map_version)).version
+                next_tick = loop.time()  # the tick restarts from this cycle
+            except TimeoutError:
+                pass
             if self.runner.phase is not Phase.TRANSIT:
                 state = PlannerState()
                 continue
@@ -646,9 +655,16 @@ class Application:
         period = 1.0 / self.config.setpoint_rate_hz
         next_tick = loop.time()
         last_sent: float | None = None
+        command_version = 0
         while True:
+            # Sent every tick, and at once when the planner publishes a command.
             next_tick = max(next_tick + period, loop.time() - period)
-            await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            try:
+                async with asyncio.timeout_at(next_tick):
+                    command_version = (await self.commands.wait_newer(command_version)).version
+                next_tick = loop.time()  # the tick restarts from this send
+            except TimeoutError:
+                pass
             if not (self.autopilot.offboard_active and self.connected):
                 last_sent = None
                 continue

@@ -121,8 +121,16 @@ class PoseBuffer:
         with self._lock:
             return self._positions[-1].time_s if self._positions else None
 
+    def covered_until_s(self) -> float | None:
+        """Vehicle time up to which both streams have samples (the older of the two newest)."""
+        with self._lock:
+            if not self._positions or not self._attitudes:
+                return None
+            return min(self._positions[-1].time_s, self._attitudes[-1].time_s)
+
     def latest(self) -> PoseEstimate | None:
-        """The newest position with the attitude interpolated (or nearest) at its time."""
+        """The newest instant both streams cover: the newest position, or the newest
+        attitude's time when the attitude lags (one consistent instant either way)."""
         with self._lock:
             if not self._positions or not self._attitudes:
                 return None
@@ -169,9 +177,14 @@ class ClockOffset:
     def __init__(self, window: int = 200) -> None:
         self._lock = threading.Lock()
         self._bounds: deque[float] = deque(maxlen=window)
+        self._last_vehicle_s: float | None = None
 
     def observe(self, vehicle_time_s: float, local_receive_s: float) -> None:
         with self._lock:
+            last = self._last_vehicle_s
+            if last is not None and vehicle_time_s < last - 1.0:
+                self._bounds.clear()  # the autopilot rebooted: its clock restarted
+            self._last_vehicle_s = vehicle_time_s
             self._bounds.append(local_receive_s - vehicle_time_s)
 
     @property

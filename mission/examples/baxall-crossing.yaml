@@ -4,7 +4,7 @@
 name: baxall-crossing
 altitude_m: 25.0
 cruise_m_s: 3.0
-planner: semantic-dwa
+planner: hierarchical
 cost_profile: baxall
 goal: {north_m: 135.0, east_m: 135.0}
 goal_tolerance_m: 3.0

@@ -61,7 +61,9 @@ async def test_link_check_shows_position_attitude_and_battery_of_a_silent_ardupi
 @pytest.mark.slow
 async def test_a_stream_that_never_arrives_is_named() -> None:
     silenced = _fast_config(faults=FaultPlan(silenced_messages=(_MSG_LOCAL_POSITION_NED,)))
-    async with mock_vehicle("px4", tcp_links=0, config=silenced) as mock:
+    # ArduPilot streams nothing until asked; the link asks, and all but the silenced
+    # one arrive.
+    async with mock_vehicle("ardupilot", tcp_links=0, config=silenced) as mock:
         url = mock.endpoints[0].mavsdk_url
         with pytest.raises(LinkError) as info:
             async with VehicleLink(LinkConfig(url, stream_timeout_s=3.0)):
@@ -79,3 +81,41 @@ def test_stream_timeout_is_validated() -> None:
     with pytest.raises(ConfigError) as info:
         LinkConfig("udpin://0.0.0.0:14540", stream_timeout_s=0.0)
     assert info.value.field == "link.stream_timeout_s"
+
+
+class _FakeTelemetry:
+    def __init__(self) -> None:
+        self.asked: list[str] = []
+
+    def __getattr__(self, name: str) -> Any:
+        if not name.startswith("set_rate_"):
+            raise AttributeError(name)
+
+        async def set_rate(rate_hz: float) -> None:
+            self.asked.append(name)
+
+        return set_rate
+
+
+class _FlakySystem:
+    """Connected, lost for two polls, then back."""
+
+    def __init__(self) -> None:
+        self.states = [True, False, False, True, True]
+
+    async def is_connected(self) -> bool:
+        return self.states.pop(0) if len(self.states) > 1 else self.states[0]
+
+
+async def test_streams_are_asked_for_again_after_a_reconnect() -> None:
+    link = VehicleLink(LinkConfig("udpin://127.0.0.1:14540"))
+    telemetry = _FakeTelemetry()
+    link.telemetry, link.system = telemetry, _FlakySystem()
+    task = asyncio.create_task(link.keep_streams(poll_s=0.01))
+    await asyncio.sleep(0.2)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    # Asked once, when the link came back, for every stream that has a rate to set.
+    expected = [s.set_rate for s in STREAMS if s.set_rate is not None]
+    assert telemetry.asked == expected

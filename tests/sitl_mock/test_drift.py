@@ -138,7 +138,7 @@ def test_vehicle_over_a_world_reports_the_shadow_in_gps_raw_int() -> None:
         lat, _ = vehicle.placement.home_geodetic()
         assert vehicle.config.home_lat_deg == lat  # GPS coordinates follow the world's origin
         vehicle.truth = VehicleState(position_ned_m=(0.0, 0.0, -30.0), on_ground=False)
-        vehicle.error = vehicle._error_model.step(vehicle.truth, 0.01)
+        vehicle.error = vehicle.error_model.step(vehicle.truth, 0.01)
         h_acc_mm[name] = gps_raw_int(mav, vehicle.snapshot()).h_acc
     assert h_acc_mm["shadow"] == round(world.drift.gps_shadow_eph_m * 1000)
     assert h_acc_mm["clear"] == round(world.drift.gps_eph_m * 1000)

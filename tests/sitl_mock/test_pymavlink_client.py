@@ -56,6 +56,7 @@ def test_full_flight(flavour: str) -> None:
         assert thread.vehicle.truth.on_ground
 
 
+@pytest.mark.slow
 def test_vehicle_time_keeps_pace_with_the_wall_clock_through_a_stall() -> None:
     with flying_mock("ardupilot") as (thread, pilot):
         take_off(pilot, "ardupilot", 5.0)
@@ -92,6 +93,7 @@ def test_px4_offboard_needs_one_setpoint_newer_than_com_of_loss_t() -> None:
         assert pilot.command(m.MAV_CMD_DO_SET_MODE, *offboard) == m.MAV_RESULT_TEMPORARILY_REJECTED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("action", "expected"), [(4, "AUTO.LAND"), (5, "AUTO.LOITER"), (3, "AUTO.RTL")]
 )
@@ -113,6 +115,7 @@ def test_px4_setpoint_loss_triggers_configured_action(action: int, expected: str
         assert any("offboard signal lost" in t for t in pilot.seen.texts)
 
 
+@pytest.mark.slow
 def test_ardupilot_guided_stops_after_guid_timeout() -> None:
     with flying_mock("ardupilot") as (_, pilot):
         take_off(pilot, "ardupilot", 5.0)
@@ -128,6 +131,7 @@ def test_ardupilot_guided_stops_after_guid_timeout() -> None:
         assert pilot.seen.custom_mode == custom("ardupilot", "GUIDED")
 
 
+@pytest.mark.slow
 def test_protocol_answers() -> None:
     with flying_mock("px4") as (_, pilot):
         assert pilot.command(31999) == m.MAV_RESULT_UNSUPPORTED
@@ -187,6 +191,7 @@ def test_faults_refuse_and_ignore_commands() -> None:
         assert pilot.pump(0.5), "traffic resumes after the cut"
 
 
+@pytest.mark.slow
 def test_packet_loss_and_latency() -> None:
     plan = FaultPlan(packet_loss=0.5, latency_s=0.2, seed=3)
     # PX4 streams unasked: nothing needs to get through before the count starts.
@@ -211,6 +216,7 @@ def test_packet_loss_and_latency() -> None:
         assert min(rtts) >= 0.39 and max(rtts) <= 0.6, rtts
 
 
+@pytest.mark.slow
 def test_truth_and_estimate_logged(tmp_path: Path) -> None:
     log_path = tmp_path / "truth.csv"
     with flying_mock("px4", truth_log=log_path) as (_, pilot):

@@ -113,7 +113,36 @@ async def test_the_pipeline_flies_the_crossing_around_the_no_fly_zone(
     assert len(times) > 100
     gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
     assert max(gaps_ms) < 100.0, max(gaps_ms)
-    assert result.run.keyframes > 0 and result.run.keyframes <= result.run.frames
+    assert 0 < result.run.keyframes < result.run.frames
+    check_report(result, tmp_path / "report")
+
+
+def check_report(result: DemoResult, out: Path) -> None:
+    """``companion report`` on the flight: its distance matches the log's within 1 %."""
+    import re
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "companion", "report", str(result.flight_log), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (out / "report.png").stat().st_size > 10_000
+    summary = (out / "summary.md").read_text()
+    m = re.search(r"flight distance[^|]*\| ([0-9.]+) m", summary)
+    assert m, summary[:500]
+    # The same distance straight from the log: armed /telemetry positions, horizontal.
+    track = [
+        (r.payload["north_m"], r.payload["east_m"])
+        for r in read_log(result.flight_log)
+        if r.channel == "/telemetry" and r.payload["armed"]
+    ]
+    logged_m = sum(math.dist(a, b) for a, b in itertools.pairwise(track))
+    assert logged_m > 50.0
+    assert abs(float(m.group(1)) - logged_m) <= 0.01 * logged_m
 
 
 async def test_a_dead_camera_means_zero_velocity_then_the_end_action(tmp_path: Path) -> None:

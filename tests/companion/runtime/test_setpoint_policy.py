@@ -9,6 +9,7 @@ exact in binary (the boundaries are compared exactly).
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections.abc import Iterator
 from dataclasses import replace
@@ -275,3 +276,43 @@ def test_setpoint_for_does_not_consume_the_command(app: Application) -> None:
     second = app.setpoint_for(NOW_S)
     assert first == second
     assert first[1] == "planner"
+
+
+# ------------------------------------------------------------------ pose at capture time
+# (found while benchmarking: the perception task fuses each frame at this pose)
+
+
+async def test_pose_at_waits_for_the_attitude_that_brackets_the_capture(
+    app: Application,
+) -> None:
+    """LOCAL_POSITION_NED and ATTITUDE arrive separately. When the position after a
+    frame's capture time is in but the attitude after it is not yet, the pose is
+    about to be known: ``_pose_at`` must keep waiting, not give the frame up."""
+    app.poses.add_position(PositionSample(10.00, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0))
+    app.poses.add_attitude(AttitudeSample(10.00, 0.0, 0.0, 0.0, 0.0))
+    app.poses.add_position(PositionSample(10.10, 1.0, 0.0, -15.0, 0.0, 0.0, 0.0))
+    # the attitude at 10.10 s is still on its way
+    waiter = asyncio.ensure_future(app._pose_at(10.05, wait_s=0.5))
+    await asyncio.sleep(0.03)
+    app.poses.add_attitude(AttitudeSample(10.10, 0.0, 0.0, 0.2, 0.0))
+    pose = await asyncio.wait_for(waiter, 1.0)
+    assert pose is not None
+    assert pose.pose_ned.north_m == pytest.approx(0.5)
+    assert pose.pose_ned.yaw_rad == pytest.approx(0.1)
+
+
+async def test_pose_at_gives_up_on_a_time_older_than_the_history(app: Application) -> None:
+    for k in range(3):
+        t = 10.0 + 0.1 * k
+        app.poses.add_position(PositionSample(t, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0))
+        app.poses.add_attitude(AttitudeSample(t, 0.0, 0.0, 0.0, 0.0))
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    assert await app._pose_at(9.0, wait_s=0.5) is None
+    assert loop.time() - t0 < 0.2  # at once: it can never be found
+
+
+async def test_pose_at_times_out_when_telemetry_stops(app: Application) -> None:
+    app.poses.add_position(PositionSample(10.0, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0))
+    app.poses.add_attitude(AttitudeSample(10.0, 0.0, 0.0, 0.0, 0.0))
+    assert await app._pose_at(10.5, wait_s=0.05) is None
