@@ -270,8 +270,9 @@ FrameSource = MjpegCamera | OpenCvCapture
 def open_frame_source(
     source: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
 ) -> FrameSource:
-    """The reader for ``source``: MJPEG over HTTP keeps the part headers (capture
-    time); anything else goes to OpenCV."""
-    if source.startswith("http://") and "mjpg" in source.lower():
+    """The reader for ``source``: an ``http://`` URL is read as MJPEG by the
+    companion's own client, which keeps the part headers (capture time) and says
+    clearly when the server sends something else; anything else goes to OpenCV."""
+    if source.startswith("http://"):
         return MjpegCamera(source, connect_timeout_s, frame_timeout_s)
     return OpenCvCapture(source, connect_timeout_s, frame_timeout_s)

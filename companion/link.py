@@ -1,8 +1,9 @@
 """The vehicle link: MAVSDK 4.x over one MAVLink connection, as an async context manager.
 
 Leaving the context on an error is the failsafe path: if offboard control was
-active, the vehicle is sent zero velocity and then HOLD (PX4) / BRAKE
-(ArduPilot, via MAVSDK's offboard.stop), each under a deadline, before MAVSDK
+active, the vehicle is sent zero velocity and then leaves offboard through
+MAVSDK's offboard.stop: HOLD on PX4; on ArduCopter MAVSDK 4.1 sends BRAKE, which
+ArduCopter hands to LOITER, each under a deadline, before MAVSDK
 is destroyed. MAVSDK re-sends the last setpoint by itself at 20 Hz, so a hung
 caller would never trip the autopilot's own offboard-loss failsafe: this exit
 path and the command watchdog in the application are what stop the vehicle.
@@ -32,44 +33,36 @@ class Stream:
 
     Attributes:
         name: what the user reads in messages.
-        message: the MAVLink message that carries it (for the error message).
-        set_rate: name of MAVSDK's ``telemetry.set_rate_*`` call; None where the
-            rate cannot be set (MAVSDK derives it from other messages).
-        subscribe: name of MAVSDK's ``telemetry.subscribe_*`` generator whose first
-            value proves the stream arrives.
+        messages: the MAVLink messages that carry it; the first of any of them
+            proves the stream arrives (checked on the raw messages: MAVSDK's own
+            subscriptions emit defaults, e.g. health flags without SYS_STATUS).
+        set_rate: name of MAVSDK's ``telemetry.set_rate_*`` call.
         rate_hz: the rate asked for.
     """
 
     name: str
-    message: str
-    set_rate: str | None
-    subscribe: str
+    messages: tuple[str, ...]
+    set_rate: str
     rate_hz: float
+
+    @property
+    def message(self) -> str:
+        return " or ".join(self.messages)
 
 
 # What the application reads, and the rate it needs. A real ArduCopter streams
 # none of these until asked (its per-link stream rates default to 0); PX4 streams
 # them by default, and asking again is harmless.
 STREAMS: tuple[Stream, ...] = (
-    Stream("health", "SYS_STATUS", "set_rate_health", "subscribe_health", 2.0),
+    Stream("health", ("SYS_STATUS",), "set_rate_health", 2.0),
     Stream(
-        "position/velocity NED",
-        "LOCAL_POSITION_NED",
-        "set_rate_position_velocity_ned",
-        "subscribe_position_velocity_ned",
-        20.0,
+        "position/velocity NED", ("LOCAL_POSITION_NED",), "set_rate_position_velocity_ned", 20.0
     ),
-    Stream("position", "GLOBAL_POSITION_INT", "set_rate_position", "subscribe_position", 10.0),
-    Stream("attitude", "ATTITUDE", "set_rate_attitude_euler", "subscribe_attitude_euler", 20.0),
-    Stream("battery", "BATTERY_STATUS or SYS_STATUS", "set_rate_battery", "subscribe_battery", 2.0),
-    Stream("GPS", "GPS_RAW_INT", "set_rate_gps_info", "subscribe_gps_info", 2.0),
-    Stream(
-        "landed state",
-        "EXTENDED_SYS_STATE",
-        "set_rate_landed_state",
-        "subscribe_landed_state",
-        2.0,
-    ),
+    Stream("position", ("GLOBAL_POSITION_INT",), "set_rate_position", 10.0),
+    Stream("attitude", ("ATTITUDE",), "set_rate_attitude_euler", 20.0),
+    Stream("battery", ("BATTERY_STATUS", "SYS_STATUS"), "set_rate_battery", 2.0),
+    Stream("GPS", ("GPS_RAW_INT",), "set_rate_gps_info", 2.0),
+    Stream("landed state", ("EXTENDED_SYS_STATE",), "set_rate_landed_state", 2.0),
 )
 
 _MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
@@ -210,8 +203,6 @@ class VehicleLink:
         :meth:`wait_for_streams` checks (PX4 streams most of them unasked).
         """
         for stream in STREAMS:
-            if stream.set_rate is None:
-                continue
             try:
                 async with asyncio.timeout(self.config.command_timeout_s):
                     await getattr(self.telemetry, stream.set_rate)(stream.rate_hz)
@@ -230,25 +221,31 @@ class VehicleLink:
                 arrive within ``timeout_s``.
         """
 
-        async def first(stream: Stream) -> Stream | None:
-            updates: AsyncIterator[Any] = getattr(self.telemetry, stream.subscribe)()
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        direct = MavlinkDirectAsync(self.system)
+        names = sorted({m for s in STREAMS for m in s.messages})
+
+        async def arrives(name: str) -> bool:
+            updates: AsyncIterator[Any] = direct.subscribe_message(name)
             try:
                 async with asyncio.timeout(timeout_s):
                     await anext(updates)
-                return None
+                return True
             except TimeoutError:
-                return stream
+                return False
             finally:
                 await updates.aclose()  # type: ignore[attr-defined]
 
         async with asyncio.TaskGroup() as tg:
-            tasks = [tg.create_task(first(s), name=f"stream-{s.name}") for s in STREAMS]
-        missing = [s for t in tasks if (s := t.result()) is not None]
+            tasks = {n: tg.create_task(arrives(n), name=f"stream {n}") for n in names}
+        seen = {n for n, t in tasks.items() if t.result()}
+        missing = [s for s in STREAMS if not seen.intersection(s.messages)]
         if missing:
-            names = ", ".join(f"{s.name} ({s.message})" for s in missing)
+            what = ", ".join(f"{s.name} ({s.message})" for s in missing)
             raise LinkError(
                 self.config.url,
-                f"no {names} within {timeout_s:g} s of asking for it; "
+                f"no {what} within {timeout_s:g} s of asking for it; "
                 "check the autopilot's stream-rate parameters (ArduPilot: SRn_*/MAVn_*)",
             )
 
@@ -291,7 +288,8 @@ class VehicleLink:
             await self._destroy()
 
     async def failsafe_stop(self, reason: str) -> None:
-        """Zero velocity, then leave offboard for HOLD/BRAKE; each step under a deadline.
+        """Zero velocity, then leave offboard (PX4 HOLD; ArduCopter BRAKE, then LOITER);
+        each step under a deadline.
 
         Runs even while the caller is being cancelled (it is the way out).
         """

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.grid import cell_index
 from companion.core.sitemap import World, WorldError, load_world
 from companion.core.taxonomy import NAMES, PALETTE_RGB
 from companion.errors import ConfigError
@@ -201,8 +202,8 @@ class CostSnapshot:
         the resolution (the planner's grid convention, companion.core.grid).
         """
         rows, cols = self.cost.shape
-        i = np.floor((north_m - self.origin_north_m) / self.resolution_m).astype(np.intp)
-        j = np.floor((east_m - self.origin_east_m) / self.resolution_m).astype(np.intp)
+        i = cell_index(north_m, self.origin_north_m, self.resolution_m)
+        j = cell_index(east_m, self.origin_east_m, self.resolution_m)
         inside = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
         out = np.full(north_m.shape, np.nan)
         out[inside] = self.cost[i[inside], j[inside]]

@@ -85,13 +85,9 @@ def truth_distances(
     if len(rows) < 2:
         return 0.0, 0.0
     ne = np.array([[float(r["true_north_m"]), float(r["true_east_m"])] for r in rows])
-    wn = ne[:, 0] + world_home_ne_m[0]
-    we = ne[:, 1] + world_home_ne_m[1]
-    mask = world.unreliable_mask()
-    h, w = mask.shape
-    row = np.clip(np.floor((world.size_north_m - wn) / world.metres_per_pixel), 0, h - 1)
-    col = np.clip(np.floor(we / world.metres_per_pixel), 0, w - 1)
-    bad = mask[row.astype(np.intp), col.astype(np.intp)]
+    row, col, inside = world.pixel_of(ne[:, 0] + world_home_ne_m[0], ne[:, 1] + world_home_ne_m[1])
+    bad = np.zeros(len(ne), np.bool_)
+    bad[inside] = world.unreliable_mask()[row[inside], col[inside]]  # off the map: unknown
     seg = np.hypot(np.diff(ne[:, 0]), np.diff(ne[:, 1]))
     return float(seg.sum()), float(seg[bad[1:]].sum())
 
@@ -143,6 +139,9 @@ async def mock_process(
                 except TimeoutError:
                     proc.kill()
                     await proc.wait()
+    if proc.returncode not in (0, -signal.SIGINT):
+        tail = (await asyncio.to_thread(mock_log.read_text, errors="replace"))[-3000:]
+        raise RuntimeError(f"sitl-mock exited with {proc.returncode} (a mock bug?): {tail}")
 
 
 async def _wait_for_port(
@@ -223,6 +222,16 @@ async def run_demo(
     # The mock's readiness is shortened (a real ArduCopter takes 30-40 s): the
     # demo is about the companion, not about waiting for an EKF.
     ready = ("--estimator-ready-s", "2")
+    # The mock renders the camera the companion is configured for.
+    cam = (config or demo_config()).camera
+    camera_args = (
+        "--camera-size",
+        f"{cam.width_px}x{cam.height_px}",
+        "--camera-hfov-deg",
+        f"{cam.hfov_deg}",
+        "--camera-pitch-deg",
+        f"{cam.mount_pitch_deg}",
+    )
     with UdpRelay(vehicle_port, companion_port) as mavlink_relay:
         async with mock_process(
             flavour,
@@ -231,7 +240,7 @@ async def run_demo(
             truth_log,
             world,
             world_home_ne_m,
-            (*ready, *mock_args),
+            (*ready, *camera_args, *mock_args),
         ):
             with TcpRelay(camera_port) as camera_relay:
                 print(

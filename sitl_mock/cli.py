@@ -264,7 +264,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     )
 
 
-async def run_until_signalled(config: VehicleConfig) -> None:
+async def run_until_signalled(config: VehicleConfig) -> int:
     """Run the vehicle until SIGINT or SIGTERM."""
     loop = asyncio.get_running_loop()
     stop: asyncio.Future[None] = loop.create_future()
@@ -288,6 +288,15 @@ async def run_until_signalled(config: VehicleConfig) -> None:
         server = vehicle.camera_server
         print(f"camera: http://{server.config.host}:{server.port}/stream.mjpg", flush=True)
     await run
+    # A handler that raised kept the link up, but it is a bug in the mock: say so
+    # on the way out, so that a flight against this process cannot hide it.
+    for err in vehicle.handler_errors:
+        print(
+            f"sitl-mock: handling {err.message_type} on {err.channel} at {err.time_s:.2f} s "
+            f"raised {err.error}\n{err.traceback}",
+            file=sys.stderr,
+        )
+    return 3 if vehicle.handler_errors else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -327,11 +336,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
         try:
-            asyncio.run(run_until_signalled(config))
+            return asyncio.run(run_until_signalled(config))
         except ValueError as exc:  # a world that cannot be loaded or a home outside it
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
-        return 0
     return 2
 
 

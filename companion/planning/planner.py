@@ -8,27 +8,44 @@
     planner's cost-to-go field, heading toward a lookahead point of its path.
 
 Never stall. The cycle tracks the to-go measure (cost-to-go along the field
-when one is in use, else distance to the goal); when it has not improved by
-``progress_m`` for ``stuck_after_s``, a recovery starts, in two levels:
+when one is in use, else distance to the goal); a recovery starts when it has
+not improved by ``progress_m`` for ``stuck_after_s`` or, for the semantic
+kinds, as soon as the local planner has dawdled (chosen to fly below
+``slow_below`` of the cruise speed without speeding up) for ``slow_after_s``:
+the exposure critic makes waiting at the edge of costly ground free, so the
+local planner alone cannot tell a band with a gap from one without, and it
+gets a short look only. Recovery levels:
   1. follow the global path (kinds that fly without one plan it now, on the
      current map; for ``dwa`` with k = 0, distance and obstacles only), all
      critics as before;
-  2. if still stuck after another ``stuck_after_s``: the same with the
-     exposure critic off. The field still prices every metre of costly
-     ground, so the path stays the cheapest way on; what goes is the
-     per-second price, which from a standstill at the edge of ground that
-     cannot be avoided makes every slow entry look worse than waiting (the
-     acceleration limit keeps the first rollouts slow).
-``hierarchical`` starts at level 2 (it already follows the path). An
-objective without a progress critic (``paper``) recovers with the default
-critics, which can follow the field.
-While recovering from standstill, the vehicle first turns in place toward
-where the path leaves (a spin): a hovering vehicle's rollouts are too short
-to see past a ridge of the field, e.g. the nearest way off a road that lies
-to its side.
+  2. the same with the exposure critic off: a commitment to the crossing the
+     path makes. The field still prices every metre of costly ground, so the
+     path stays the cheapest way on; what goes is the per-second price, which
+     at the edge of ground that cannot be avoided makes every slow entry look
+     worse than waiting. Level 1 becomes level 2 at once when the path's next
+     ``costly_ahead_m`` metres lie mostly on ground costlier than ``exit_cost``
+     (the crossing is what the path wants: no point in looking again);
+  3. if still stuck at level 2: back off, exposure off, toward the point of
+     the recent trajectory ``back_off_m`` behind, then level 2 again
+     (:attr:`PlannerOutput.stuck` is set while it does).
+``hierarchical`` goes from level 0 to level 2 when stuck (it already follows
+the path), to level 1 when it dawdles. An objective without a progress critic
+(``paper``) recovers with the default critics, which can follow the field.
+A replan resets the best to-go value (a new field's values are not comparable)
+but not the time it was reached, so that a map that keeps changing cannot hide
+a stall.
+While recovering slowly (below ``spin_below_m_s``), the vehicle first turns
+in place toward where the path leaves (a spin): a slow vehicle's rollouts are
+too short to see past a ridge of the field, e.g. the nearest way off a road
+that lies to its side, and one that dawdled faces the way it came, not the
+path's way.
 A recovery ends once the vehicle has made ``exit_progress_m`` along the field
-*and* stands on ground cheaper than ``exit_cost`` (ending it in the middle of
-a water crossing would let the local planner turn back). A cycle in which no
+*and* stands on ground cheaper than ``exit_cost``, with no crossing of costly
+ground next on the path (ending it in the middle of, or just before, a water
+crossing would let the local planner turn back) *and*, for kinds that
+fly without a field, the straight line to the goal costs at most
+``exit_slack`` more than the field says (else the distance-to-goal progress
+would turn the vehicle back toward what the path went round). A cycle in which no
 rollout is admissible rotates in place toward the target (a rotation cannot
 collide) instead of hovering.
 
@@ -48,6 +65,8 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+
+import numpy as np
 
 from companion.errors import ConfigError
 from companion.planning.costmap import PlanningMap, map_changed_fraction, sample
@@ -75,19 +94,45 @@ class RecoveryConfig:
             along a field, else metres).
         exit_progress_m: progress a recovery must make before it may end (same units).
         exit_cost: ... and the map cost (0..1) under the vehicle must be below this.
-        spin_lookahead_m, spin_above_rad: a recovering vehicle at standstill turns in
-            place toward the path point this far ahead (metres) while it faces more
-            than this angle (radians) away from it.
+        exit_slack: ... and, for the kinds that fly without a field, the straight line to
+            the goal must cost (1 + k cost a metre) at most this share more than the
+            field's cost-to-go: the local planner's own measure no longer turns it
+            back from the path.
+        spin_lookahead_m, spin_above_rad, spin_below_m_s: a recovering vehicle slower
+            than ``spin_below_m_s`` turns in place toward the path point this far ahead
+            (metres) while it faces more than this angle (radians) away from it.
+        slow_after_s, slow_below: the semantic kinds start a recovery once they have
+            chosen to fly below ``slow_below`` x cruise speed, without speeding up,
+            for this long (seconds), away from the goal.
+        costly_ahead_m, costly_min_m: level 1 becomes level 2 when at least
+            ``costly_min_m`` of the path's next ``costly_ahead_m`` metres lie on
+            ground costlier than ``exit_cost``.
+        back_off_m: level 3 backs off toward the point of the recent trajectory this
+            far (metres) from the vehicle.
+        path_margin_m: semantic-dwa's recovery path keeps this far off costly ground
+            (``GlobalConfig.cost_margin_m`` for its search): it joins the path from
+            where it dawdled, with its own momentum, and tracks it less closely than
+            a vehicle that has followed the path all along.
     """
 
     stuck_after_s: float = 4.0
     progress_m: float = 1.0
     exit_progress_m: float = 6.0
     exit_cost: float = 0.5
+    exit_slack: float = 0.1
     spin_lookahead_m: float = 3.0
     spin_above_rad: float = math.radians(25.0)
+    spin_below_m_s: float = 1.5
+    slow_after_s: float = 1.0
+    slow_below: float = 0.5
+    costly_ahead_m: float = 8.0
+    costly_min_m: float = 2.0
+    back_off_m: float = 5.0
+    path_margin_m: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.slow_below < 1 or not self.slow_after_s > 0:
+            raise ConfigError("planner.recovery", "slow_after_s > 0, slow_below in [0, 1)")
         if not self.stuck_after_s > 0 or not self.progress_m > 0:
             raise ConfigError("planner.recovery", "stuck_after_s and progress_m must be > 0")
         if self.exit_progress_m < 0 or not 0 < self.exit_cost <= 1:
@@ -117,12 +162,15 @@ class PlannerConfig:
 
     @property
     def global_search(self) -> GlobalConfig:
-        """The global search for this kind: plain DWA's recovery path ignores cost."""
-        return (
-            replace(self.global_planner, cost_weight=0.0)
-            if self.kind == "dwa"
-            else (self.global_planner)
-        )
+        """The global search for this kind: plain DWA's recovery path ignores cost;
+        semantic-dwa's recovery path keeps ``recovery.path_margin_m`` off costly ground
+        (it joins the path with its own momentum, off the path)."""
+        if self.kind == "dwa":
+            return replace(self.global_planner, cost_weight=0.0)
+        if self.kind == "semantic-dwa":
+            margin = max(self.global_planner.cost_margin_m, self.recovery.path_margin_m)
+            return replace(self.global_planner, cost_margin_m=margin)
+        return self.global_planner
 
 
 @dataclass(frozen=True)
@@ -132,9 +180,12 @@ class PlannerState:
     ``field``/``planned_on``/``last_plan_s``: the last global search, the map it
     was made on and when (s). ``best_togo``/``best_togo_s``: the best to-go
     measure so far and when it was reached; ``measure`` which measure that is
-    ("field" or "distance"). ``recovery_level`` 0 (none), 1 or 2 (module
+    ("field" or "distance"). ``recovery_level`` 0 (none), 1, 2 or 3 (module
     docstring); ``recovery_entry_togo`` the measure when it started;
-    ``recoveries`` how many have started.
+    ``recoveries`` how many have started. ``slow_since_s``: since when the local
+    planner has dawdled (None: it does not). ``trail``: recent (time s, north m,
+    east m), one every half second; ``back_off_to``/``back_off_since_s``: level 3's
+    target and start; ``back_offs`` how many level 3 has flown.
     """
 
     path: GlobalPath | None = None
@@ -148,6 +199,11 @@ class PlannerState:
     recovery_level: int = 0
     recovery_entry_togo: float | None = None
     recoveries: int = 0
+    slow_since_s: float | None = None
+    trail: tuple[tuple[float, float, float], ...] = ()
+    back_off_to: tuple[float, float] | None = None
+    back_off_since_s: float | None = None
+    back_offs: int = 0
 
 
 @dataclass(frozen=True)
@@ -166,7 +222,11 @@ class PlannerOutput:
 
     ``cycle_s`` times the local planner only, ``global_s`` the global part;
     ``map_changed_fraction`` is the share of cells changed since the last plan;
-    ``togo`` the to-go measure now; ``recovery_level`` the level this cycle flew.
+    ``togo`` the to-go measure now; ``recovery_level`` the level this cycle flew
+    (0-3, module docstring) and ``recovery`` its name ("", "follow-path",
+    "commit", "back-off"); ``stuck`` is True while level 3 backs off (the flight
+    log's "stuck"); the decision's ``rejected_by`` says which critic rejected
+    what when nothing was admissible.
     """
 
     state: PlannerState
@@ -180,6 +240,55 @@ class PlannerOutput:
     map_changed_fraction: float = 0.0
     togo: float = 0.0
     recovery_level: int = 0
+    recovery: str = ""
+    stuck: bool = False
+
+
+RECOVERIES = ("", "follow-path", "commit", "back-off")
+"""The recovery levels' names, by level."""
+TRAIL_PERIOD_S = 0.5
+TRAIL_KEEP_S = 30.0
+
+
+def _costly_ahead(
+    path: GlobalPath, here: tuple[float, float], pmap: PlanningMap, cfg: RecoveryConfig
+) -> bool:
+    """Whether at least ``costly_min_m`` of the path's next ``costly_ahead_m`` metres
+    lie on ground costlier than ``exit_cost`` (a path that only grazes the corner of
+    costly ground, as through a gap, does not count)."""
+    step = 0.5
+    steps = max(1, math.ceil(cfg.costly_ahead_m / step))
+    pts = np.array([lookahead_point(path, here, step * (i + 1)) for i in range(steps)])
+    cost = sample(pmap.grid, pmap.cost, pts[:, 0], pts[:, 1], 1.0)
+    return bool(step * np.count_nonzero(cost > cfg.exit_cost) >= cfg.costly_min_m)
+
+
+def _straight_cost(
+    pmap: PlanningMap, here: tuple[float, float], goal: tuple[float, float], k: float
+) -> float:
+    """Cost-metres of the straight line from here to the goal, 1 + k cost a metre (the
+    global planner's price), sampled every half metre."""
+    dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
+    n = max(1, math.ceil(dist / 0.5))
+    s = (np.arange(n) + 0.5) / n
+    cost = sample(
+        pmap.grid,
+        pmap.cost,
+        here[0] + s * (goal[0] - here[0]),
+        here[1] + s * (goal[1] - here[1]),
+        1.0,
+    )
+    return float(dist * np.mean(1.0 + k * cost))
+
+
+def _back_off_point(
+    trail: tuple[tuple[float, float, float], ...], here: tuple[float, float], back_off_m: float
+) -> tuple[float, float]:
+    """The most recent trail point at least ``back_off_m`` from here (else the oldest)."""
+    for _, n, e in reversed(trail):
+        if math.hypot(n - here[0], e - here[1]) >= back_off_m:
+            return n, e
+    return (trail[0][1], trail[0][2]) if trail else here
 
 
 def _rotate_toward(
@@ -208,9 +317,12 @@ def step(
     """
     t_global = clock()
     v = inputs.vehicle
+    rec = cfg.recovery
+    now = inputs.now_s
     here = (v.north_m, v.east_m)
     goal = inputs.goal_ne_m
-    at_goal = math.hypot(goal[0] - here[0], goal[1] - here[1]) < cfg.goal_tolerance_m
+    goal_dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
+    at_goal = goal_dist < cfg.goal_tolerance_m
     level = state.recovery_level
     uses_global = cfg.kind == "hierarchical" or level >= 1
     changed = (
@@ -218,17 +330,25 @@ def step(
     )
     ctg, planned_on, last_plan, replanned = state.field, state.planned_on, state.last_plan_s, False
     path = state.path
-    if uses_global and (
-        ctg is None or should_replan(last_plan, inputs.now_s, changed, cfg.global_search)
-    ):
+    if uses_global and (ctg is None or should_replan(last_plan, now, changed, cfg.global_search)):
         path, ctg = plan_path(inputs.pmap, here, goal, cfg.global_search)
-        planned_on, last_plan, replanned, changed = inputs.pmap, inputs.now_s, True, 0.0
+        planned_on, last_plan, replanned, changed = inputs.pmap, now, True, 0.0
     elif uses_global and ctg is not None:
         path = path_from(ctg, here)  # a traceback from here: no new search
+    if (
+        level == 1
+        and path is not None
+        and path.found
+        and _costly_ahead(path, here, inputs.pmap, rec)
+    ):
+        level = 2  # the path itself crosses costly ground next: commit at once
     active = ctg if uses_global else None
     target = goal
     if active is not None and path is not None and path.found:
         target = lookahead_point(path, here, cfg.global_planner.lookahead_m)
+    back_off_to = state.back_off_to
+    if level == 3 and back_off_to is not None:
+        target = back_off_to
     t0 = clock()
     global_s = t0 - t_global
 
@@ -240,33 +360,37 @@ def step(
         local = local.plain if cfg.kind == "dwa" else local
     if level >= 2:
         local = local.without_exposure
-    near_goal = math.hypot(target[0] - goal[0], target[1] - goal[1]) < 1e-6
     samples = state.samples or local.samples
-    decision = plan(
-        v,
-        inputs.pmap,
-        target,
-        local,
-        samples=samples,
-        arrive=near_goal,
-        goal_ne_m=goal,
-        field=active,
-    )
+    if level == 3:
+        # Back off: distance to the trail point is the progress, no field, no arrival.
+        decision = plan(v, inputs.pmap, target, local, samples=samples, goal_ne_m=target)
+    else:
+        near_goal = math.hypot(target[0] - goal[0], target[1] - goal[1]) < 1e-6
+        decision = plan(
+            v,
+            inputs.pmap,
+            target,
+            local,
+            samples=samples,
+            arrive=near_goal,
+            goal_ne_m=goal,
+            field=active,
+        )
     if decision.reason is not None:
         decision = _rotate_toward(decision, v, target, local)
     elif (
-        level >= 1
+        level in (1, 2)
         and path is not None
         and path.found
-        and max(v.speed_m_s, decision.speed_m_s) < 0.5
+        and max(v.speed_m_s, decision.speed_m_s) < rec.spin_below_m_s
     ):
-        # Recovering from standstill: the rollouts of a hovering vehicle are too short to
-        # see past a ridge of the field (an exit from costly ground that lies to the
-        # side). Turn toward where the path leaves first, then fly (Nav2's spin).
-        near = lookahead_point(path, here, cfg.recovery.spin_lookahead_m)
+        # Recovering slowly: the rollouts of a slow vehicle are too short to see past a
+        # ridge of the field (an exit from costly ground that lies to the side). Turn
+        # toward where the path leaves first, then fly (Nav2's spin).
+        near = lookahead_point(path, here, rec.spin_lookahead_m)
         bearing = math.atan2(near[1] - here[1], near[0] - here[0])
         off = math.atan2(math.sin(bearing - v.yaw_rad), math.cos(bearing - v.yaw_rad))
-        if abs(off) > cfg.recovery.spin_above_rad:
+        if abs(off) > rec.spin_above_rad:
             decision = _rotate_toward(decision, v, near, local)
     elapsed = clock() - t0
     adapted = False
@@ -277,31 +401,64 @@ def step(
 
     # Progress bookkeeping and the stuck detector.
     measure = "field" if active is not None else "distance"
-    togo = (
-        float(active.at(here[0], here[1]))
-        if active is not None
-        else math.hypot(goal[0] - here[0], goal[1] - here[1])
-    )
+    togo = float(active.at(here[0], here[1])) if active is not None else goal_dist
     best, best_s = state.best_togo, state.best_togo_s
     if measure != state.measure or replanned:
-        best, best_s = togo, inputs.now_s  # a new measure: its values are not comparable
-    elif togo < best - cfg.recovery.progress_m:
-        best, best_s = togo, inputs.now_s
-    stuck = inputs.now_s - best_s > cfg.recovery.stuck_after_s
+        best = togo  # a new measure: its values are not comparable; the clock runs on
+    elif togo < best - rec.progress_m:
+        best, best_s = togo, now
+    stuck = now - best_s > rec.stuck_after_s
+    # Dawdling: the semantic kinds' exposure critic makes waiting free (module docstring).
+    slow_since = None
+    dawdles = (
+        level == 0
+        and cfg.kind != "dwa"
+        and decision.speed_m_s < rec.slow_below * local.max_speed_m_s
+        and decision.speed_m_s <= v.speed_m_s + 1e-6
+        and goal_dist > 2.0 * cfg.goal_tolerance_m
+    )
+    if dawdles:
+        slow_since = now if state.slow_since_s is None else state.slow_since_s
+    slow = slow_since is not None and now - slow_since >= rec.slow_after_s
+    trail = state.trail
+    if not trail or now - trail[-1][0] >= TRAIL_PERIOD_S:
+        trail = (*(p for p in trail if now - p[0] <= TRAIL_KEEP_S), (now, here[0], here[1]))
     entry = state.recovery_entry_togo
-    next_level, recoveries = level, state.recoveries
+    next_level, recoveries, back_offs = level, state.recoveries, state.back_offs
+    back_off_since = state.back_off_since_s
     if level >= 1 and entry is None:
         entry = togo
-    if stuck and level < 2:
-        next_level = 2 if (cfg.kind == "hierarchical" or level == 1) else 1
-        recoveries += 1 if level == 0 else 0
-        best_s, entry = inputs.now_s, None
-    elif level >= 1 and entry is not None and entry - togo >= cfg.recovery.exit_progress_m:
+    if level == 0 and (stuck or slow):
+        next_level = 2 if (cfg.kind == "hierarchical" and stuck) else 1
+        recoveries += 1
+        best_s, entry, slow_since = now, None, None
+    elif level in (1, 2) and stuck:
+        if level == 1:
+            next_level = 2
+        else:  # still stuck with the crossing committed: back off along the trail
+            next_level, back_offs = 3, back_offs + 1
+            back_off_to = _back_off_point(trail, here, rec.back_off_m)
+            back_off_since = now
+        best_s, entry = now, None
+    elif level == 3:
+        assert back_off_to is not None
+        arrived = math.hypot(back_off_to[0] - here[0], back_off_to[1] - here[1]) < 1.5
+        if arrived or back_off_since is None or now - back_off_since > rec.stuck_after_s:
+            next_level, back_off_to, back_off_since = 2, None, None
+            best_s, entry = now, None
+    elif level >= 1 and entry is not None and entry - togo >= rec.exit_progress_m:
         ground = float(sample(inputs.pmap.grid, inputs.pmap.cost, here[0], here[1], 1.0))
-        if ground < cfg.recovery.exit_cost:
+        crossing = path is not None and path.found and _costly_ahead(path, here, inputs.pmap, rec)
+        if (
+            ground < rec.exit_cost
+            and not crossing
+            and (
+                cfg.kind == "hierarchical"
+                or _straight_cost(inputs.pmap, here, goal, cfg.global_search.cost_weight)
+                <= (1.0 + rec.exit_slack) * togo
+            )
+        ):
             next_level, entry = 0, None
-    elif stuck:
-        best_s = inputs.now_s  # already recovering: the spin and the path take it on
     new_state = replace(
         state,
         path=path,
@@ -315,6 +472,11 @@ def step(
         recovery_level=next_level,
         recovery_entry_togo=entry,
         recoveries=recoveries,
+        slow_since_s=slow_since,
+        trail=trail,
+        back_off_to=back_off_to,
+        back_off_since_s=back_off_since,
+        back_offs=back_offs,
     )
     return PlannerOutput(
         new_state,
@@ -328,4 +490,6 @@ def step(
         changed,
         togo,
         level,
+        RECOVERIES[level],
+        level == 3,
     )

@@ -72,7 +72,7 @@ from companion.runtime.timebase import (
     PoseEstimate,
     PositionSample,
 )
-from mission.model import Mission, point_in_polygon
+from mission.model import Mission, PointNE, point_in_polygon
 
 log = logging.getLogger(__name__)
 
@@ -196,12 +196,8 @@ def seed_with_world(
     g = cmap.grid
     ii, jj = np.mgrid[0 : g.rows, 0 : g.cols]
     north, east = g.centre(ii, jj)
-    wn = north + world_home_ne_m[0]
-    we = east + world_home_ne_m[1]
-    row = np.floor((world.size_north_m - wn) / world.metres_per_pixel).astype(np.intp)
-    col = np.floor(we / world.metres_per_pixel).astype(np.intp)
+    row, col, inside = world.pixel_of(north + world_home_ne_m[0], east + world_home_ne_m[1])
     h, w = world.labels.shape
-    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
     labels = world.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
     cost = profile.costs[labels].astype(np.float32)
     seeded = np.where(inside, weight, 0.0).astype(np.float32)
@@ -298,6 +294,7 @@ class Application:
         self.perception_ms: deque[float] = deque(maxlen=5000)
         self.setpoint_gaps_ms: deque[float] = deque(maxlen=20000)
         self.last_admissible_s: float | None = None
+        self.last_perception_s: float | None = None
         self.events: list[str] = []
 
     # ----------------------------------------------------------- logging
@@ -329,7 +326,21 @@ class Application:
 
     # ----------------------------------------------------------- tasks
     async def serve(self, shutdown: Awaitable[object]) -> RunResult:
-        """Run every task under one TaskGroup until the mission ends or ``shutdown``."""
+        """Run every task under one TaskGroup until the mission ends or ``shutdown``.
+
+        A mission that fails for a reason the companion names (a refusal, a step
+        that never completed, a lost camera: :class:`CompanionError`) has already
+        left through the hold path; it ends ``aborted`` with its result. Anything
+        else is a bug and propagates.
+        """
+        try:
+            await self._serve(shutdown)
+        except* CompanionError as group:
+            for exc in group.exceptions:
+                log.error("mission ended: %s", exc)
+        return self.result()
+
+    async def _serve(self, shutdown: Awaitable[object]) -> None:
         async with asyncio.TaskGroup() as tg:
             background = [
                 tg.create_task(self._positions(), name="pose-position"),
@@ -350,7 +361,6 @@ class Application:
                 stopper.cancel()
                 for task in background:
                     task.cancel()
-        return self.result()
 
     async def _stop_on(self, shutdown: Awaitable[object]) -> None:
         await shutdown
@@ -508,6 +518,7 @@ class Application:
                 pmap,
             )
             self.perception_ms.append((time.perf_counter() - t0) * 1000.0)
+            self.last_perception_s = time.monotonic()
             self.frames_seen = state.frames
             self.keyframes = state.keyframes
             self.record(
@@ -638,9 +649,18 @@ class Application:
         camera_age = (
             math.inf if self.last_frame_local_s is None else now_s - self.last_frame_local_s
         )
-        if age is None or age > fs.command_ttl_s:
-            return BodyVelocity(0.0, 0.0, down, 0.0), "zero", age
-        if camera_age > fs.camera_zero_after_s:
+        perception_age = (
+            math.inf if self.last_perception_s is None else now_s - self.last_perception_s
+        )
+        stale = (
+            age is None
+            or age > fs.command_ttl_s
+            or camera_age > fs.camera_zero_after_s
+            or perception_age > fs.camera_zero_after_s
+            # Outside transit (a failsafe is being carried out) nothing but zero is sent.
+            or self.runner.phase is not Phase.TRANSIT
+        )
+        if stale:
             return BodyVelocity(0.0, 0.0, down, 0.0), "zero", age
         assert cmd is not None
         c = cmd.value
@@ -665,7 +685,27 @@ class Application:
                 next_tick = loop.time()  # the tick restarts from this send
             except TimeoutError:
                 pass
-            if not (self.autopilot.offboard_active and self.connected):
+            if not self.autopilot.offboard_active:
+                last_sent = None
+                continue
+            if not self.connected:
+                # Stop commanding, but leave MAVSDK re-sending zero, not the last planner
+                # velocity, for whenever the link comes back.
+                if last_sent is not None:
+                    with contextlib.suppress(Exception):
+                        await self.autopilot.send(BodyVelocity(0.0, 0.0, 0.0, 0.0))
+                    self.record(
+                        "/setpoints",
+                        {
+                            "time_s": self.vehicle_now_s(),
+                            "forward_m_s": 0.0,
+                            "right_m_s": 0.0,
+                            "down_m_s": 0.0,
+                            "yawspeed_deg_s": 0.0,
+                            "source": "zero",
+                            "command_age_s": None,
+                        },
+                    )
                 last_sent = None
                 continue
             now = time.monotonic()
@@ -700,8 +740,10 @@ class Application:
             )
 
     async def _watchdogs(self) -> None:
+        """Failsafes read ages, not flags; each request goes to the mission runner,
+        which ranks them (:class:`~companion.runtime.mission_runner.Interrupt`)."""
         fs = self.config.failsafe
-        link_lost_since: float | None = None
+        fence = self.mission.geofence
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
@@ -709,15 +751,18 @@ class Application:
             if not phase.flying:
                 continue
             if not self.connected:
-                if link_lost_since is None:
-                    link_lost_since = now
-                    self.runner.notify_link_lost()
-                elif now - link_lost_since > fs.link_wait_s:
-                    self.runner.request_abort(f"link lost for more than {fs.link_wait_s:.0f} s")
+                self.runner.notify_link_lost()
                 continue
-            if link_lost_since is not None:
-                link_lost_since = None
-                self.runner.notify_link_back()
+            if self.battery_pct is not None and self.battery_pct <= fs.low_battery_pct:
+                self.runner.request_rtl(f"battery at {self.battery_pct:.0f} %")
+            pose = self.poses.latest()
+            if pose is not None and fence is not None:
+                p = pose.pose_ned
+                outside = not point_in_polygon(PointNE(p.north_m, p.east_m), fence.polygon)
+                if outside or -p.down_m > fence.max_altitude_m:
+                    self.runner.request_end(
+                        "geofence", "outside the geofence" if outside else "above the ceiling"
+                    )
             if phase is not Phase.TRANSIT:
                 continue
             camera_age = (
@@ -727,27 +772,19 @@ class Application:
                 self.runner.request_end(
                     "camera stale", f"no camera frame for {fs.camera_end_after_s:.0f} s"
                 )
-            if self.battery_pct is not None and self.battery_pct <= fs.low_battery_pct:
-                self.runner.request_rtl(f"battery at {self.battery_pct:.0f} %")
+            # Frames coming but none processed: the perception worker is stuck (a dead
+            # camera is the camera's failsafe, above).
+            perception_age = now - (self.last_perception_s or self.runner.transit_since_s or now)
+            if camera_age < fs.camera_zero_after_s and perception_age > fs.hold_after_s:
+                self.runner.request_hold(
+                    "perception stalled", f"no frame processed for {perception_age:.1f} s"
+                )
             last_ok = self.last_admissible_s or self.runner.transit_since_s
             if last_ok is not None and now - last_ok > fs.no_admissible_hold_s:
                 self.runner.request_hold(
                     "no admissible trajectory",
                     f"none for {fs.no_admissible_hold_s:.0f} s",
                 )
-            pose = self.poses.latest()
-            if pose is not None and self.mission.geofence is not None:
-                p = pose.pose_ned
-                from mission.model import PointNE
-
-                outside = not point_in_polygon(
-                    PointNE(p.north_m, p.east_m), self.mission.geofence.polygon
-                )
-                too_high = -p.down_m > self.mission.geofence.max_altitude_m
-                if outside or too_high:
-                    self.runner.request_end(
-                        "geofence", "outside the geofence" if outside else "above the ceiling"
-                    )
 
     async def _costmap_log(self) -> None:
         while True:

@@ -145,8 +145,9 @@ class Autopilot:
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
         from mavsdk.plugins.mavlink_direct.mavlink_direct import MavlinkMessage
 
+        system_id = int(await self.link.system.get_system_id())
         fields = {
-            "target_system": 1,
+            "target_system": system_id,
             "target_component": 1,
             "command": _MAV_CMD_DO_SET_MODE,
             "confirmation": 0,
@@ -158,7 +159,7 @@ class Autopilot:
             "param6": 0.0,
             "param7": 0.0,
         }
-        message = MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields))
+        message = MavlinkMessage("COMMAND_LONG", 0, 0, system_id, 1, json.dumps(fields))
         direct = MavlinkDirectAsync(self.link.system)
         try:
             async with asyncio.timeout(5.0):

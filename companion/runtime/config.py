@@ -75,14 +75,17 @@ class FailsafeConfig:
             raise ConfigError("failsafe.low_battery_pct", "must be in [0, 100)")
 
 
+_CAMERA = CameraModel()  # the one default camera (the mock renders the same one)
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The camera's intrinsics and mount; angles in degrees here (converted once, below)."""
 
-    width_px: int = 640
-    height_px: int = 480
-    hfov_deg: float = 70.0
-    mount_pitch_deg: float = 0.0
+    width_px: int = _CAMERA.width_px
+    height_px: int = _CAMERA.height_px
+    hfov_deg: float = math.degrees(_CAMERA.hfov_rad)
+    mount_pitch_deg: float = math.degrees(_CAMERA.mount_pitch_rad)
 
     def model(self) -> CameraModel:
         """The geometry in radians (the one boundary where degrees become radians)."""

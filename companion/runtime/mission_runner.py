@@ -41,6 +41,7 @@ class Phase(enum.StrEnum):
     TAKEOFF = "takeoff"
     OFFBOARD = "offboard"
     TRANSIT = "transit"
+    FAILSAFE = "failsafe"
     LINK_LOST = "link_lost"
     END_ACTION = "end_action"
     DONE = "done"
@@ -53,6 +54,7 @@ class Phase(enum.StrEnum):
             Phase.TAKEOFF,
             Phase.OFFBOARD,
             Phase.TRANSIT,
+            Phase.FAILSAFE,
             Phase.LINK_LOST,
             Phase.END_ACTION,
         )
@@ -60,11 +62,20 @@ class Phase(enum.StrEnum):
 
 @dataclass(frozen=True)
 class Interrupt:
-    """A failsafe request. ``action``: hold | end | rtl | abort | link_back."""
+    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort."""
 
     action: str
     kind: str
     reason: str
+
+    @property
+    def rank(self) -> int:
+        """Which request wins when several come: returning home on a low battery beats
+        everything; leaving the fence or losing the camera beats a plain hold."""
+        return _RANKS[self.action]
+
+
+_RANKS = {"abort": 0, "hold": 1, "link_lost": 2, "end": 3, "rtl": 4}
 
 
 class _Interrupted(Exception):
@@ -84,6 +95,8 @@ class MissionRunner:
         self.target_ne_m: tuple[float, float] | None = None
         self.transit_since_s: float | None = None
         self._interrupt: Interrupt | None = None
+        self._handling: Interrupt | None = None
+        self._end_action_started: str | None = None
         self._wake = asyncio.Event()
         self.failsafe_params: dict[str, Any] = {}
 
@@ -95,11 +108,22 @@ class MissionRunner:
 
     # ------------------------------------------------------------ requests
     def _request(self, interrupt: Interrupt) -> None:
-        if self._interrupt is None or interrupt.action == "abort":
-            if self._interrupt is None:
-                self.app.event(interrupt.kind, "critical", interrupt.reason)
-            self._interrupt = interrupt
-            self._wake.set()
+        if self.phase in (Phase.DONE, Phase.ABORTED):
+            return
+        if self._landing():
+            # A landing or a return to launch is under way: it must not be turned
+            # into a hover, and nothing ranks above it.
+            return
+        pending = self._interrupt
+        floor = self._handling.rank if self._handling is not None else -1
+        if interrupt.rank <= floor or (pending is not None and interrupt.rank <= pending.rank):
+            return  # already handled, or a request that ranks higher is pending
+        self.app.event(interrupt.kind, "critical", interrupt.reason)
+        self._interrupt = interrupt
+        self._wake.set()
+
+    def _landing(self) -> bool:
+        return self.phase is Phase.END_ACTION and self._end_action_started in ("land", "rtl")
 
     def request_hold(self, kind: str, reason: str) -> None:
         """Hold where it is and abort the mission."""
@@ -116,18 +140,13 @@ class MissionRunner:
         self._request(Interrupt("abort", "abort", reason))
 
     def notify_link_lost(self) -> None:
-        """Stop commanding (the setpoint task sees the link state) until the link is back."""
-        if self.phase.flying and self.phase is not Phase.LINK_LOST:
-            self.app.event("link lost", "critical", "MAVLink lost: commanding stopped")
-            self._to(Phase.LINK_LOST, "MAVLink lost")
-
-    def notify_link_back(self) -> None:
-        if self.phase is Phase.LINK_LOST:
-            self._request(Interrupt("link_back", "link back", "MAVLink back: holding"))
+        """Commanding stops (the setpoint task sees the link state); the mission waits
+        for the link, then holds (see :meth:`_handle`)."""
+        self._request(Interrupt("link_lost", "link lost", "MAVLink lost: commanding stopped"))
 
     # ------------------------------------------------------------ the machine
     def _to(self, phase: Phase, reason: str) -> None:
-        if phase is self.phase:
+        if phase is self.phase or self.phase in (Phase.DONE, Phase.ABORTED):
             return
         log.info("mission: %s -> %s (%s)", self.phase.value, phase.value, reason)
         self.app.record(
@@ -148,18 +167,19 @@ class MissionRunner:
     async def _step(self, what: str, coro: Any, timeout_s: float) -> Any:
         """Await one step under a deadline, unless a failsafe interrupts it first."""
         self._check()
-        task = asyncio.ensure_future(coro)
-        waker = asyncio.ensure_future(self._wake.wait())
+        # Both tasks live only inside this call: each is awaited before it returns.
+        task = asyncio.create_task(coro, name=f"mission: {what}")
+        waker = asyncio.create_task(self._wake.wait(), name=f"mission: {what} (failsafe)")
         try:
             async with asyncio.timeout(timeout_s):
                 await asyncio.wait([task, waker], return_when=asyncio.FIRST_COMPLETED)
         except TimeoutError:
             raise CompanionError(f"{what}: not done within {timeout_s:.0f} s") from None
         finally:
-            waker.cancel()
-            if not task.done():
-                task.cancel()
-                await asyncio.wait([task])
+            for t in (task, waker):
+                if not t.done():
+                    t.cancel()
+            await asyncio.wait([task, waker])
         self._check()
         return task.result()
 
@@ -200,6 +220,14 @@ class MissionRunner:
             return bool(await tel.health_all_ok())
 
         await self._until("health OK", healthy, 90.0, 0.25)
+
+        async def seeing() -> bool:
+            return app.frames_seen > 0
+
+        await self._until("first camera frame through perception", seeing, 30.0)
+        low = app.config.failsafe.low_battery_pct
+        if app.battery_pct is not None and app.battery_pct <= low + 5.0:
+            raise CompanionError(f"battery at {app.battery_pct:.0f} %: too low to start")
         home = await self._step("home position", tel.home(), 10.0)
         self.failsafe_params = await self._step(
             "failsafe parameters", autopilot.failsafe_parameters(), 30.0
@@ -244,6 +272,7 @@ class MissionRunner:
 
     async def _end_action(self, action: str, wait: bool) -> None:
         autopilot, tel = self.app.autopilot, self.app.link.telemetry
+        self._end_action_started = action
         await autopilot.end_action(action)
         if action == "land" and wait:
 
@@ -263,10 +292,31 @@ class MissionRunner:
             log.error("hold failed: %r", exc)
 
     async def _handle(self, interrupt: Interrupt) -> None:
-        """Carry out a failsafe; the mission ends ``aborted``."""
-        self._interrupt = None  # a later request may still interrupt what follows
+        """Carry out a failsafe, then any higher-ranked one that came meanwhile; the
+        mission ends ``aborted``."""
+        self._to(Phase.FAILSAFE, f"{interrupt.kind}: {interrupt.reason}")
+        current: Interrupt | None = interrupt
+        while current is not None:
+            self._interrupt = None
+            self._handling = current
+            await self._act(current)
+            current = self._interrupt
+        self._to(Phase.ABORTED, f"{interrupt.kind}: {interrupt.reason}")
+
+    async def _act(self, interrupt: Interrupt) -> None:
         action, reason = interrupt.action, f"{interrupt.kind}: {interrupt.reason}"
-        if action in ("hold", "abort", "link_back"):
+        if action == "link_lost":
+            self._to(Phase.LINK_LOST, reason)
+            wait_s = self.app.config.failsafe.link_wait_s
+            deadline = time.monotonic() + wait_s
+            while not self.app.connected and time.monotonic() < deadline:  # noqa: ASYNC110 - a 2 Hz poll sets it
+                await asyncio.sleep(0.1)
+            if not self.app.connected:
+                self.app.event("link lost", "critical", f"no link for {wait_s:.0f} s: giving up")
+                return
+            self.app.event("link back", "warning", "MAVLink back: holding")
+            await self._safe_hold(reason)
+        elif action in ("hold", "abort"):
             await self._safe_hold(reason)
         elif action == "end":
             await self._safe_hold(reason)
@@ -277,8 +327,9 @@ class MissionRunner:
                 self.app.event("error", "critical", f"end action failed: {exc!r}")
         elif action == "rtl":
             try:
+                self._end_action_started = "rtl"
+                self._to(Phase.END_ACTION, reason)
                 await self.app.autopilot.end_action("rtl")
             except Exception as exc:
                 self.app.event("error", "critical", f"RTL failed: {exc!r}; holding")
                 await self._safe_hold(reason)
-        self._to(Phase.ABORTED, reason)

@@ -22,7 +22,6 @@ from sitl_mock import FaultPlan, LinkSpec, VehicleConfig, mock_vehicle
 
 pytestmark = [pytest.mark.integration]
 
-_MSG_LOCAL_POSITION_NED = 32
 _NUMBER = r"-?\d+(\.\d+)?(e-?\d+)?"
 
 
@@ -48,7 +47,7 @@ async def test_link_check_shows_position_attitude_and_battery_of_a_silent_ardupi
     # One line for the user and nothing of MAVSDK's own log on stdout.
     assert len(lines) == 1, done.stdout
     line = lines[0]
-    assert "autopilot=ARDUPILOT" in line.upper() or "ardupilot" in line.lower(), line
+    assert "ardupilot" in line.lower(), line
     assert re.search(rf"ned=\({_NUMBER}, {_NUMBER}, {_NUMBER}\)", line), line
     assert re.search(rf"yaw_deg={_NUMBER}", line), line
     assert re.search(rf"battery_pct={_NUMBER}", line), line
@@ -56,11 +55,40 @@ async def test_link_check_shows_position_attitude_and_battery_of_a_silent_ardupi
     # MAVSDK's native log (e.g. "[12:00:00|Debug] ...") goes through Python
     # logging at WARNING: no debug or info line reaches the terminal.
     assert not re.search(r"\|\s*(Debug|Info)\s*\]", done.stdout + done.stderr), done.stderr
+    assert not re.search(r"(DEBUG|INFO) mavsdk:", done.stdout + done.stderr), done.stderr
 
 
 @pytest.mark.slow
-async def test_a_stream_that_never_arrives_is_named() -> None:
-    silenced = _fast_config(faults=FaultPlan(silenced_messages=(_MSG_LOCAL_POSITION_NED,)))
+async def test_mavsdk_log_lines_appear_with_vv() -> None:
+    async with mock_vehicle("px4", tcp_links=0, config=_fast_config()) as mock:
+        url = mock.endpoints[0].mavsdk_url
+        done = await asyncio.to_thread(
+            subprocess.run,
+            [sys.executable, "-m", "companion", "-vv", "link-check", "--url", url],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
+    assert done.returncode == 0, done.stderr
+    # Through Python logging, at the level asked for, on stderr, not stdout.
+    assert re.search(r"DEBUG mavsdk: ", done.stderr), done.stderr[-2000:]
+    assert "mavsdk:" not in done.stdout
+
+
+_SILENCE = {
+    "SYS_STATUS": (1,),
+    "LOCAL_POSITION_NED": (32,),
+    "GLOBAL_POSITION_INT": (33,),
+    "ATTITUDE": (30,),
+    "GPS_RAW_INT": (24,),
+    "EXTENDED_SYS_STATE": (245,),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("message", sorted(_SILENCE))
+async def test_a_stream_that_never_arrives_is_named(message: str) -> None:
+    silenced = _fast_config(faults=FaultPlan(silenced_messages=_SILENCE[message]))
     # ArduPilot streams nothing until asked; the link asks, and all but the silenced
     # one arrive.
     async with mock_vehicle("ardupilot", tcp_links=0, config=silenced) as mock:
@@ -69,10 +97,11 @@ async def test_a_stream_that_never_arrives_is_named() -> None:
             async with VehicleLink(LinkConfig(url, stream_timeout_s=3.0)):
                 pass
     reason = info.value.reason
-    assert "LOCAL_POSITION_NED" in reason, reason
-    # Only the silenced stream is named: every other one arrived.
-    named = [s.message for s in STREAMS if s.message in reason]
-    assert named == ["LOCAL_POSITION_NED"], reason
+    # Exactly the streams that depend on the silenced message alone are named
+    # (battery also comes in BATTERY_STATUS, so silencing SYS_STATUS names health only).
+    expected = [s.name for s in STREAMS if s.messages == (message,)]
+    named = [s.name for s in STREAMS if f"{s.name} (" in reason]
+    assert expected and named == expected, reason
 
 
 def test_stream_timeout_is_validated() -> None:
@@ -117,5 +146,5 @@ async def test_streams_are_asked_for_again_after_a_reconnect() -> None:
     with pytest.raises(asyncio.CancelledError):
         await task
     # Asked once, when the link came back, for every stream that has a rate to set.
-    expected = [s.set_rate for s in STREAMS if s.set_rate is not None]
+    expected = [s.set_rate for s in STREAMS]
     assert telemetry.asked == expected

@@ -80,6 +80,6 @@ def test_no_flight_on_a_default_world_stalls(world: str) -> None:
             dwa, f = report.dwa, report.flight
             where = (world, start, goal, kind)
             assert f.reached, where
-            # A hover never outlasts the stuck detector's two levels and a spin.
-            assert f.longest_hover_s < 6 * STUCK_S, (where, f.longest_hover_s)
+            # A hover never outlasts the stuck detector (and the spin that follows).
+            assert f.longest_hover_s < STUCK_S + 2.0, (where, f.longest_hover_s)
             assert f.flight_m < 1.5 * report.straight_m, (where, f.flight_m)

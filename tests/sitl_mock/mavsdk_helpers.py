@@ -33,8 +33,6 @@ async def ask_for_telemetry(telemetry: Any) -> list[str]:
     """
     refused = []
     for stream in STREAMS:
-        if stream.set_rate is None:
-            continue
         try:
             async with asyncio.timeout(3.0):
                 await getattr(telemetry, stream.set_rate)(stream.rate_hz)

@@ -20,6 +20,7 @@ from tests.companion.planning.helpers import band_map
 
 SEMANTIC = ("semantic-dwa", "hierarchical")
 CRUISE_M_S = PlannerConfig().dwa.max_speed_m_s
+STUCK_S = PlannerConfig().recovery.stuck_after_s
 
 
 def _fly(pmap, start, goal, kind, max_time_s=150.0) -> Flight:
@@ -42,6 +43,7 @@ def test_band_of_cost_one_with_a_gap_is_crossed_through_the_gap(kind: str) -> No
     assert len(crossing) > 0
     assert np.all((crossing[:, 1] >= gap[0]) & (crossing[:, 1] < gap[1])), crossing[:, 1].min()
     assert f.unreliable_m < 0.5
+    assert f.longest_hover_s < STUCK_S + 2.0, f.longest_hover_s
 
 
 @pytest.mark.parametrize("kind", SEMANTIC)
@@ -51,14 +53,10 @@ def test_band_without_a_gap_is_crossed_fast_and_straight(kind: str) -> None:
     f = _fly(pmap, (10.0, 30.0), (90.0, 30.0), kind)
     assert f.reached
     over = _in_band(f, north)
-    # Never hovers over the band: above half the cruise speed over all of it. The local
-    # planner alone (semantic-dwa) waits at the band's edge until the stuck detector
-    # commits it to the crossing, so it enters from a standstill: it gets the first
-    # 2.5 m of the band to speed up (the mock's velocity lag: 2 m/s after about 2 m).
-    entry = north[0] + (2.5 if kind == "semantic-dwa" else 0.0)
-    beyond = over & (f.positions_ne_m[:, 0] >= entry)
-    assert f.speed_m_s[beyond].min() > 0.5 * CRUISE_M_S, f.speed_m_s[over].min()
-    assert f.speed_m_s[over].min() > 0.0
+    # Never hovers: above half the cruise speed over all of the band, and no stretch
+    # below the hover speed longer than the start's (the take-off from rest) anywhere.
+    assert f.speed_m_s[over].min() > 0.5 * CRUISE_M_S, f.speed_m_s[over].min()
+    assert f.longest_hover_s < 2.0, f.longest_hover_s
     # Perpendicular: the shortest way across, within 1.15 x the band's width.
     idx = np.flatnonzero(over)
     seg = np.hypot(*np.diff(f.positions_ne_m[idx[0] - 1 : idx[-1] + 1], axis=0).T)
@@ -77,8 +75,9 @@ def test_band_of_cost_08_with_a_short_detour_is_avoided(kind: str) -> None:
     f = _fly(pmap, start, goal, kind)
     assert f.reached
     assert f.unreliable_m < 1.0, f.unreliable_m
-    if kind == "hierarchical":  # the local planner alone finds the way round by recovering
-        assert f.flight_m < 1.25 * 80.0
+    assert f.longest_hover_s < STUCK_S + 2.0, f.longest_hover_s
+    # The local planner alone finds the way round by recovering along a global path.
+    assert f.flight_m < (1.25 if kind == "hierarchical" else 1.35) * 80.0, f.flight_m
 
 
 @pytest.mark.parametrize("kind", ["dwa", *SEMANTIC])
@@ -87,7 +86,7 @@ def test_a_goal_inside_water_is_reached(kind: str) -> None:
     pmap = band_map((60.0, 90.0), band_east_m=(35.0, 65.0))
     f = _fly(pmap, (10.0, 50.0), (75.0, 50.0), kind)
     assert f.reached, kind
-    assert f.longest_hover_s < 3.0 * PlannerConfig().recovery.stuck_after_s
+    assert f.longest_hover_s < STUCK_S + 2.0, f.longest_hover_s
 
 
 def _building_map(height_m: float) -> tuple:

@@ -113,6 +113,18 @@ async def test_the_pipeline_flies_the_crossing_around_the_no_fly_zone(
     assert len(times) > 100
     gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
     assert max(gaps_ms) < 100.0, max(gaps_ms)
+    # MAVSDK re-sends the last setpoint on its own, so the companion's own sends are
+    # checked too, from its log, while segmentation ran in transit.
+    records = list(read_log(result.flight_log))
+    transit = [
+        r.time_s for r in records if r.channel == "/mission" and r.payload["to_state"] == "transit"
+    ]
+    segmented = [r.time_s for r in records if r.channel == "/keyframes" and r.payload["keyframe"]]
+    sent = [r.time_s for r in records if r.channel == "/setpoints" and r.time_s > transit[0]]
+    assert sum(1 for t in segmented if sent[0] < t < sent[-1]) > 10
+    own_gaps_ms = sorted(1000.0 * (b - a) for a, b in itertools.pairwise(sent))
+    assert own_gaps_ms[int(0.99 * len(own_gaps_ms))] < 75.0
+    assert own_gaps_ms[-1] < 150.0, own_gaps_ms[-5:]
     assert 0 < result.run.keyframes < result.run.frames
     check_report(result, tmp_path / "report")
 
@@ -170,6 +182,15 @@ async def test_a_dead_camera_means_zero_velocity_then_the_end_action(tmp_path: P
     assert result.run.mission_state == "aborted"
     assert any("camera" in e for e in result.run.events)
     assert "AUTO.LAND" in {m for *_, m in truth_track(result)}
+    # The end action came after camera_end_after_s without frames, not before.
+    records = list(read_log(result.flight_log))
+    stale = [r for r in records if r.channel == "/events" and r.payload["kind"] == "camera stale"]
+    ended = [
+        r for r in records if r.channel == "/mission" and r.payload["to_state"] == "end_action"
+    ]
+    frames = [r.time_s for r in records if r.channel == "/keyframes"]
+    assert stale and ended
+    assert ended[0].time_s - frames[-1] >= config.failsafe.camera_end_after_s - 0.5
 
 
 async def test_a_stalled_planner_means_zero_velocity_within_the_ttl(
@@ -199,6 +220,8 @@ async def test_a_stalled_planner_means_zero_velocity_within_the_ttl(
         release.set()
     assert stall.is_set(), "the planner never stalled"
     t_last = last_return[-1]
+    before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_last][-20:]
+    assert any(s.horizontal_m_s > 0.5 for s in before), "it was not flying"
     after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
     first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
     assert first_zero - t_last < config.failsafe.command_ttl_s + 0.1
@@ -232,7 +255,7 @@ async def test_a_cut_link_stops_commanding_and_the_vehicle_holds_when_it_is_back
     ended = [
         r.time_s for r in records if r.channel == "/mission" and r.payload["to_state"] == "aborted"
     ]
-    assert lost and ended
+    assert lost and ended and ended[0] - lost[0] > 2.5  # a real window to look into
     sent_meanwhile = [
         r
         for r in records
@@ -251,3 +274,40 @@ async def test_low_battery_returns_to_launch(tmp_path: Path) -> None:
     assert result.run.mission_state == "aborted"
     assert any(e.startswith("low battery") for e in result.run.events), result.run.events
     assert "AUTO.RTL" in {m for *_, m in truth_track(result)}
+
+
+async def test_a_stuck_perception_worker_means_zero_velocity_then_hold(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_step = app_module._perception_step
+    stall = threading.Event()
+    release = threading.Event()
+    last_return: list[float] = []
+    calls = [0]
+
+    def stalling_step(*args: object, **kw: object) -> object:
+        calls[0] += 1
+        if calls[0] > 150:  # well into the transit (about 15 frames a second)
+            stall.set()
+            release.wait(30.0)
+        out = real_step(*args, **kw)  # type: ignore[arg-type]
+        if not stall.is_set():
+            last_return.append(time.monotonic())
+        return out
+
+    monkeypatch.setattr(app_module, "_perception_step", stalling_step)
+    config = fast_config()
+    try:
+        result = await fly(tmp_path, "px4", crossing(), config)
+    finally:
+        release.set()
+    assert stall.is_set(), "perception never stalled"
+    t_last = last_return[-1]
+    before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_last][-20:]
+    assert any(s.horizontal_m_s > 0.5 for s in before), "it was not flying"
+    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
+    first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
+    assert first_zero - t_last < config.failsafe.camera_zero_after_s + 0.15
+    assert result.run.mission_state == "aborted"
+    assert any("perception stalled" in e for e in result.run.events), result.run.events
+    assert truth_track(result)[-1][3] == "AUTO.LOITER"
