@@ -130,6 +130,12 @@ def _plan(args: argparse.Namespace) -> int:
         f"bound: flight_m={bound.flight_m:.1f} unreliable_m={bound.unreliable_m:.1f} "
         f"(minimum-cost path over the true labels, 8-connected, k={bound.k:g})"
     )
+    at_k = report.bound_at_k
+    if at_k is not None and at_k.k != bound.k:
+        print(
+            f"bound at the planner's k={at_k.k:g}: flight_m={at_k.flight_m:.1f} "
+            f"unreliable_m={at_k.unreliable_m:.1f} avoided_at_k={report.avoided_at_k:.2f}"
+        )
     print(
         f"dwa: flight_m={dwa.flight_m:.1f} unreliable_m={dwa.unreliable_m:.1f} "
         f"reached={str(dwa.reached).lower()} "

@@ -132,7 +132,11 @@ class PlanReport:
     """One flight beside the lower bound and plain DWA for the same start and goal.
 
     ``avoided`` is (dwa - flight) / (dwa - bound) over unreliable metres (nan when
-    dwa is already at the bound; 0 for the dwa flight itself).
+    dwa is already at the bound; 0 for the dwa flight itself). ``bound_at_k`` is the
+    same bound at the planner's own k (``GlobalConfig.cost_weight``, 20 by default:
+    a metre over unreliable ground priced as the global planner prices a metre over
+    cost-1 ground), and ``avoided_at_k`` the share against it: the bound's k decides
+    how much flight distance it trades for unreliable metres.
     """
 
     flight: Flight
@@ -140,6 +144,8 @@ class PlanReport:
     dwa: Flight
     avoided: float
     straight_m: float
+    bound_at_k: LowerBound | None = None
+    avoided_at_k: float = math.nan
 
 
 def evaluate(
@@ -172,10 +178,18 @@ def evaluate(
                 max_time_s=max_time_s,
             )
         )
-    bound = lower_bound(site.pmap.grid, site.unreliable, site.pmap.obstacles, start, goal, k)
+    grid, unreliable, obstacles = site.pmap.grid, site.unreliable, site.pmap.obstacles
+    bound = lower_bound(grid, unreliable, obstacles, start, goal, k)
     avoided = avoided_share(dwa.unreliable_m, flight.unreliable_m, bound.unreliable_m)
+    planner_k = cfg.global_planner.cost_weight
+    at_k = (
+        bound
+        if planner_k == k
+        else lower_bound(grid, unreliable, obstacles, start, goal, planner_k)
+    )
+    avoided_k = avoided_share(dwa.unreliable_m, flight.unreliable_m, at_k.unreliable_m)
     straight = math.hypot(goal[0] - start[0], goal[1] - start[1])
-    return PlanReport(flight, bound, dwa, avoided, straight)
+    return PlanReport(flight, bound, dwa, avoided, straight, at_k, avoided_k)
 
 
 def write_trajectory(flight: Flight, path: Path) -> None:

@@ -43,14 +43,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.global_planner import CostToGo
+from companion.planning.global_planner import CostToGo, GlobalConfig
 
 if TYPE_CHECKING:  # only types: dwa imports this module at run time
     from companion.planning.dwa import DwaConfig, DwaState, Rollouts
@@ -204,9 +204,24 @@ class CriticWeights:
         )
 
 
-# A second over cost-1 ground priced as the global planner prices the metres flown over
-# it at cruise: k * v_max = 20 * 4 m/s (GlobalConfig.cost_weight, DwaConfig.max_speed_m_s).
-PROGRESS_WEIGHTS = CriticWeights(progress=1.0, exposure=80.0, heading=2.0, clearance=2.0, speed=1.0)
+def exposure_weight(k: float, max_speed_m_s: float) -> float:
+    """The exposure critic's weight: a second over cost-1 ground priced as the global
+    planner prices the metres flown over it at cruise, k * v_max (cost-metres per
+    cost-second)."""
+    return k * max_speed_m_s
+
+
+# k = GlobalConfig.cost_weight (20), v_max = DwaConfig.max_speed_m_s (4 m/s): 80. A
+# DwaConfig without explicit weights derives it from its own max_speed_m_s, and
+# PlannerConfig from its global planner's k (:func:`objective_weights`).
+DEFAULT_K = GlobalConfig().cost_weight
+PROGRESS_WEIGHTS = CriticWeights(
+    progress=1.0,
+    exposure=exposure_weight(DEFAULT_K, 4.0),
+    heading=2.0,
+    clearance=2.0,
+    speed=1.0,
+)
 # The paper's a, b, c (as the earlier planner had them) and e per step of the sum.
 PAPER_WEIGHTS = CriticWeights(heading=1.0, clearance=0.2, speed=0.6, paper_cost=0.05)
 
@@ -214,3 +229,12 @@ OBJECTIVES: Mapping[str, CriticWeights] = MappingProxyType(
     {"progress": PROGRESS_WEIGHTS, "paper": PAPER_WEIGHTS}
 )
 """The named objectives: ``progress`` (default) and the paper's literal ``paper``."""
+
+
+def objective_weights(objective: str, max_speed_m_s: float, k: float = DEFAULT_K) -> CriticWeights:
+    """The objective's weights for a vehicle of this cruise speed (m/s) and a global
+    planner of this k: ``progress`` prices exposure at k * v_max."""
+    base = OBJECTIVES[objective]
+    if objective != "progress":
+        return base
+    return replace(base, exposure=exposure_weight(k, max_speed_m_s))

@@ -30,7 +30,7 @@ import numpy.typing as npt
 from companion.errors import ConfigError
 from companion.planning import critics as critic_mod
 from companion.planning.costmap import PlanningMap, sample_clearance_cost
-from companion.planning.critics import OBJECTIVES, CriticInputs, CriticWeights
+from companion.planning.critics import OBJECTIVES, CriticInputs, CriticWeights, objective_weights
 from companion.planning.global_planner import CostToGo
 
 Array = npt.NDArray[np.float64]
@@ -42,7 +42,8 @@ class DwaConfig:
 
     Attributes:
         objective: ``progress`` (default) or ``paper`` (:data:`critics.OBJECTIVES`).
-        weights: per-critic weights; None takes the objective's.
+        weights: per-critic weights; None takes the objective's, derived from
+            ``max_speed_m_s`` (so ``replace(cfg, max_speed_m_s=...)`` re-prices exposure).
         discount_per_s: the 0.2 of e^{-0.2 t} in the semantic critics, 1/s.
         goal_exempt_m: ground within this of the goal adds no exposure, metres.
         clearance_cap_m: clearance beyond this scores as free, metres.
@@ -89,14 +90,14 @@ class DwaConfig:
         for name in ("discount_per_s", "goal_exempt_m", "clearance_slack_m"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"dwa.{name}", "must be >= 0")
-        if self.weights is None:
-            object.__setattr__(self, "weights", OBJECTIVES[self.objective])
 
     @property
     def critic_weights(self) -> CriticWeights:
-        """The weights in force (the objective's unless overridden)."""
-        assert self.weights is not None  # set in __post_init__
-        return self.weights
+        """The weights in force: ``weights``, or the objective's for this
+        ``max_speed_m_s`` (:func:`critics.objective_weights`: exposure at k * v_max)."""
+        if self.weights is not None:
+            return self.weights
+        return objective_weights(self.objective, self.max_speed_m_s)
 
     @property
     def plain(self) -> DwaConfig:

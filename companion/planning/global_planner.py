@@ -10,7 +10,8 @@ Cost of a metre through a cell = 1 + k * cost (k = ``cost_weight``, cost
 0..1 from the map); a move between neighbours costs its length times the
 mean of the two cells' costs per metre (8-connected). Obstacle cells
 (already inflated by the map's one inflation radius) are impassable. The
-search runs on blocks of ``cell_m`` (mean cost, any obstacle), so that a
+search runs on blocks of ``cell_m`` (mean cost; impassable when all its
+cells are obstacle, :func:`coarsen`), so that a
 replan on a 400 m map stays within 20 ms (``bench/bench_global_planner.py``).
 
 Replanning is needed only when the map changes (the field covers the whole
@@ -49,6 +50,8 @@ class GlobalConfig:
     cost_margin_m: each cell's cost is raised to the highest within this distance,
         metres, before the search, so that the path and the field keep this far off
         costly ground and the local planner's tracking error does not cut into it.
+    partial_penalty: a search block partly inside the inflated zone (share s of its
+        cells) costs (1 + penalty s) times more per metre (:func:`coarsen`).
     """
 
     cost_weight: float = 20.0
@@ -58,8 +61,11 @@ class GlobalConfig:
     replan_period_s: float | None = None
     lookahead_m: float = 8.0
     cost_margin_m: float = 0.0
+    partial_penalty: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.partial_penalty < 0:
+            raise ConfigError("global.partial_penalty", "must be >= 0")
         if self.cost_weight < 0:
             raise ConfigError("global.cost_weight", "must be >= 0")
         if not self.cell_m > 0 or not self.lookahead_m > 0:
@@ -135,9 +141,19 @@ def widen_cost(
 
 def coarsen(
     pmap: PlanningMap, cell_m: float, cost_margin_m: float = 0.0, max_cells: int | None = None
-) -> tuple[GridSpec, Array, npt.NDArray[np.bool_]]:
-    """Mean (widened) cost and any-obstacle over blocks of about ``cell_m`` metres, or
-    larger blocks where the map would have more than ``max_cells`` of them."""
+) -> tuple[GridSpec, Array, Array]:
+    """Mean (widened) cost and obstacle share (0..1) over blocks of about ``cell_m`` metres, or
+    larger blocks where the map would have more than ``max_cells`` of them.
+
+    A block is impassable only when all its cells are: the map's obstacles are
+    already inflated by the one inflation radius, so a block with a free cell
+    may hold the free strip of a gap that the local planner (which checks the
+    map's own cells) can pass, and blocking it would close the gap to the
+    search at some alignments of the blocks. The inflation (at least a block
+    wide) keeps every wall at least one whole block thick. A block partly
+    inside the inflated zone costs more per metre, (1 + k cost)(1 +
+    ``partial_penalty`` x share), so that the path keeps off walls where it
+    can and the local planner, which may not enter the zone, can follow it."""
     g = pmap.grid
     f = max(1, round(cell_m / g.resolution_m))
     if max_cells is not None:
@@ -147,12 +163,12 @@ def coarsen(
         f, rows, cols = 1, g.rows, g.cols
     fine = widen_cost(pmap.cost, g.resolution_m, cost_margin_m)[: rows * f, : cols * f]
     # OpenCV's area resampling by a whole factor is the exact block mean, ~20x faster
-    # than a NumPy reshape-mean here; on 0/255 it is > 0 exactly when any cell is set.
+    # than a NumPy reshape-mean here; on 0/1 floats it is 1 exactly when all are set.
     cost = cv2.resize(np.ascontiguousarray(fine), (cols, rows), interpolation=cv2.INTER_AREA)
-    hit = pmap.obstacles[: rows * f, : cols * f].astype(np.uint8) * 255
-    blocked = cv2.resize(hit, (cols, rows), interpolation=cv2.INTER_AREA) > 0
+    hit = pmap.obstacles[: rows * f, : cols * f].astype(np.float32)
+    share = np.asarray(cv2.resize(hit, (cols, rows), interpolation=cv2.INTER_AREA), np.float64)
     grid = GridSpec(g.origin_north_m, g.origin_east_m, g.resolution_m * f, rows, cols)
-    return grid, np.asarray(cost, np.float64), np.asarray(blocked, bool)
+    return grid, np.asarray(cost, np.float64), np.clip(share, 0.0, 1.0)
 
 
 def search_from(
@@ -186,15 +202,18 @@ def cost_to_go(
 ) -> CostToGo | None:
     """The field from one search from ``goal_ne_m`` over the coarsened map (None if the
     goal is off the map or inside an obstacle)."""
-    grid, cost, blocked = coarsen(pmap, cfg.cell_m, cfg.cost_margin_m, cfg.max_cells)
-    per_m = np.where(blocked, np.inf, 1.0 + cfg.cost_weight * cost)
+    grid, cost, share = coarsen(pmap, cfg.cell_m, cfg.cost_margin_m, cfg.max_cells)
+    blocked = share > 1.0 - 1e-4
+    per_m = np.where(
+        blocked, np.inf, (1.0 + cfg.cost_weight * cost) * (1.0 + cfg.partial_penalty * share)
+    )
     # The goal's own block may hold an inflated edge: the goal itself is where the
     # operator wants to be, so its block stays passable unless it is all obstacle.
     gi, gj, inside = grid.cells(goal_ne_m[0], goal_ne_m[1])
     if bool(inside) and blocked[int(gi), int(gj)]:
         ci, cj, c_in = pmap.grid.cells(goal_ne_m[0], goal_ne_m[1])
         if bool(c_in) and not pmap.obstacles[int(ci), int(cj)]:
-            per_m[int(gi), int(gj)] = 1.0 + cfg.cost_weight * cost[int(gi), int(gj)]
+            per_m[int(gi), int(gj)] = 1.0 + cfg.cost_weight * cost[int(gi), int(gj)]  # no penalty
     return search_from(grid, per_m, goal_ne_m, cfg.cost_weight)
 
 

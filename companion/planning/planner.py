@@ -28,8 +28,8 @@ gets a short look only. Recovery levels:
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
      (:attr:`PlannerOutput.stuck` is set while it does).
-``hierarchical`` goes from level 0 to level 2 when stuck (it already follows
-the path), to level 1 when it dawdles. An objective without a progress critic
+``hierarchical`` goes from level 0 straight to level 2 (it already follows
+the path: level 1 would change nothing). An objective without a progress critic
 (``paper``) recovers with the default critics, which can follow the field.
 A replan resets the best to-go value (a new field's values are not comparable)
 but not the time it was reached, so that a map that keeps changing cannot hide
@@ -70,6 +70,7 @@ import numpy as np
 
 from companion.errors import ConfigError
 from companion.planning.costmap import PlanningMap, map_changed_fraction, sample
+from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaResult, DwaState, adapt_samples, plan
 from companion.planning.global_planner import (
     CostToGo,
@@ -157,8 +158,13 @@ class PlannerConfig:
 
     @property
     def local(self) -> DwaConfig:
-        """The local planner's configuration for this kind."""
-        return self.dwa.plain if self.kind == "dwa" else self.dwa
+        """The local planner's configuration for this kind. Default weights price
+        exposure with this configuration's global k (``critics.objective_weights``)."""
+        dwa = self.dwa
+        if dwa.weights is None:
+            k = self.global_planner.cost_weight
+            dwa = replace(dwa, weights=objective_weights(dwa.objective, dwa.max_speed_m_s, k))
+        return dwa.plain if self.kind == "dwa" else dwa
 
     @property
     def global_search(self) -> GlobalConfig:
@@ -356,7 +362,12 @@ def step(
     if level >= 1 and local.critic_weights.progress == 0:
         # An objective without a progress critic (the paper's) cannot follow the
         # field: the recovery flies the default critics (plain for dwa).
-        local = replace(local, objective="progress", weights=None)
+        k = cfg.global_planner.cost_weight
+        local = replace(
+            local,
+            objective="progress",
+            weights=objective_weights("progress", local.max_speed_m_s, k),
+        )
         local = local.plain if cfg.kind == "dwa" else local
     if level >= 2:
         local = local.without_exposure
@@ -376,6 +387,7 @@ def step(
             goal_ne_m=goal,
             field=active,
         )
+    spinning = False
     if decision.reason is not None:
         decision = _rotate_toward(decision, v, target, local)
     elif (
@@ -392,6 +404,7 @@ def step(
         off = math.atan2(math.sin(bearing - v.yaw_rad), math.cos(bearing - v.yaw_rad))
         if abs(off) > rec.spin_above_rad:
             decision = _rotate_toward(decision, v, near, local)
+            spinning = True
     elapsed = clock() - t0
     adapted = False
     if cfg.adapt_budget:
@@ -407,6 +420,8 @@ def step(
         best = togo  # a new measure: its values are not comparable; the clock runs on
     elif togo < best - rec.progress_m:
         best, best_s = togo, now
+    if spinning:
+        best_s = now  # turning toward the path is the recovery at work, not a stall
     stuck = now - best_s > rec.stuck_after_s
     # Dawdling: the semantic kinds' exposure critic makes waiting free (module docstring).
     slow_since = None
@@ -429,7 +444,7 @@ def step(
     if level >= 1 and entry is None:
         entry = togo
     if level == 0 and (stuck or slow):
-        next_level = 2 if (cfg.kind == "hierarchical" and stuck) else 1
+        next_level = 2 if cfg.kind == "hierarchical" else 1
         recoveries += 1
         best_s, entry, slow_since = now, None, None
     elif level in (1, 2) and stuck:

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from companion.planning.bound import avoided_share, lower_bound
-from companion.planning.costmap import map_changed_fraction
+from companion.planning.costmap import (
+    CostMapConfig,
+    GridSpec,
+    PlanningMap,
+    map_changed_fraction,
+    planning_map_from_cost,
+)
+from companion.planning.costs import get_profile
 from companion.planning.dwa import DwaState
 from companion.planning.global_planner import (
     GlobalConfig,
@@ -19,6 +26,7 @@ from companion.planning.global_planner import (
     should_replan,
 )
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
+from simtools.simulate import fly
 from tests.companion.planning.helpers import band_map, make_map
 
 
@@ -104,3 +112,45 @@ def test_lower_bound_takes_the_gap_and_prices_unreliable_ground():
     assert b0.unreliable_m == pytest.approx(15.0, abs=1.0)
     assert avoided_share(20.0, 11.0, 2.0) == pytest.approx(0.5)
     assert math.isnan(avoided_share(2.0, 2.0, 2.0))
+
+
+def _wall_with_gap(gap_west_m: float, gap_m: float, inflation_m: float) -> PlanningMap:
+    """A 60 m map at 0.5 m, a 1 m thick wall across it at north 30-31 m with a gap
+    (east gap_west_m .. + gap_m), inflated by ``inflation_m``."""
+    n, res = 120, 0.5
+    grid = GridSpec(0.0, 0.0, res, n, n)
+    blocked = np.zeros((n, n), bool)
+    cn, ce = grid.centre(np.arange(n)[:, None], np.arange(n)[None, :])
+    blocked |= (cn >= 30.0) & (cn < 31.0) & ~((ce >= gap_west_m) & (ce < gap_west_m + gap_m))
+    cost = np.full((n, n), 0.1, np.float32)
+    cfg = CostMapConfig(inflation_m=inflation_m)
+    return planning_map_from_cost(grid, cost, blocked, None, get_profile("default"), cfg)
+
+
+@pytest.mark.parametrize("offset_m", [0.0, 0.5, 1.0, 1.5])
+def test_a_gap_just_wider_than_the_inflation_is_open_to_the_search_and_to_dwa(offset_m):
+    # 2 x inflation + 1 m: 1 m stays free after inflation, less than one 2 m search block.
+    inflation = 1.0
+    gap = 2 * inflation + 1.0
+    west = 20.0 + offset_m
+    pmap = _wall_with_gap(west, gap, inflation)
+    centre = west + gap / 2
+    start, goal = (10.0, centre), (50.0, centre)
+    cfg = GlobalConfig(cell_m=2.0)
+    path, ctg = plan_path(pmap, start, goal, cfg)
+    assert ctg is not None and ctg.grid.resolution_m == 2.0
+    si, sj, _ = ctg.grid.cells(start[0], start[1])
+    assert ctg.reachable[int(si), int(sj)], offset_m  # the search itself gets through
+    assert path.found and math.isfinite(path.cost)
+    assert path.cost < 1.5 * 40.0 * (1 + cfg.cost_weight * 0.1), path.cost  # no way round
+    f = fly(
+        pmap,
+        pmap.cost > 0.5,
+        start,
+        goal,
+        PlannerConfig(kind="hierarchical", global_planner=cfg),
+        max_time_s=60.0,
+    )
+    assert f.reached, offset_m
+    crossing = f.positions_ne_m[np.abs(f.positions_ne_m[:, 0] - 30.5) < 0.5]
+    assert np.all(np.abs(crossing[:, 1] - centre) < gap / 2), crossing[:, 1]

@@ -5,7 +5,7 @@ from companion.planning import planner as planner_mod
 from companion.planning.dwa import DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
 from simtools.simulate import fly
-from tests.companion.planning.helpers import make_map
+from tests.companion.planning.helpers import band_map, make_map
 
 
 def test_offline_flight_repeats_exactly():
@@ -44,3 +44,88 @@ def test_budget_times_the_local_planner_only(monkeypatch: pytest.MonkeyPatch):
     assert out.replanned and out.global_s >= 5.0
     assert out.cycle_s < 0.01
     assert out.state.samples is not None and out.state.samples >= cfg.dwa.samples
+
+
+def _hold(kind: str, seconds: float, maps=None, state=None, start_s: float = 0.0):
+    """Cycles of a vehicle that never moves (hovering at (10, 50) facing the goal at
+    (90, 50)), every 0.1 s; ``maps`` cycles through the maps given, one per cycle.
+    Returns the outputs."""
+    maps = maps or [make_map(100.0, 0.5)]
+    cfg = PlannerConfig(kind=kind, adapt_budget=False)
+    state = state or PlannerState()
+    outs = []
+    for k in range(round(seconds / 0.1)):
+        vehicle = DwaState(10.0, 50.0, 0.0, 0.0)
+        inputs = PlannerInputs(vehicle, maps[k % len(maps)], (90.0, 50.0), start_s + 0.1 * k)
+        out = step(state, inputs, cfg)
+        state = out.state
+        outs.append(out)
+    return outs
+
+
+def _first_time(outs, level: int) -> float:
+    return next(i for i, o in enumerate(outs) if o.state.recovery_level == level) * 0.1
+
+
+def test_stuck_detector_climbs_the_levels_then_backs_off():
+    stuck_s = PlannerConfig().recovery.stuck_after_s
+    outs = _hold("semantic-dwa", 3.5 * stuck_s)
+    t1, t2, t3 = (_first_time(outs, n) for n in (1, 2, 3))
+    assert t1 == pytest.approx(stuck_s, abs=0.25)
+    assert t2 - t1 == pytest.approx(stuck_s, abs=0.25)
+    assert t3 - t2 == pytest.approx(stuck_s, abs=0.25)
+    assert next(o.recovery for o in outs if o.recovery_level == 1) == "follow-path"
+    back = [o for o in outs if o.recovery_level == 3]
+    assert back and all(o.stuck and o.recovery == "back-off" for o in back)
+    assert not any(o.stuck for o in outs if o.recovery_level < 3)
+    assert outs[-1].state.recoveries == 1 and outs[-1].state.back_offs == 1
+
+
+def test_level_3_backs_off_along_the_trail_then_commits_again():
+    # Stuck at level 2 with a trail that came from the south: level 3 heads for the
+    # most recent trail point at least back_off_m away, exposure off, flagged stuck,
+    # and gives the crossing another go (level 2) after stuck_after_s.
+    rec = PlannerConfig().recovery
+    trail = tuple((0.5 * k, 2.0 + 2.0 * k, 50.0) for k in range(5))  # north 2..10 m
+    state = PlannerState(recovery_level=2, best_togo_s=-10.0, trail=trail)
+    outs = _hold("semantic-dwa", rec.stuck_after_s + 0.5, state=state)
+    assert outs[0].state.recovery_level == 3
+    assert outs[0].state.back_off_to == (4.0, 50.0)
+    assert outs[1].recovery_level == 3 and outs[1].stuck
+    assert outs[1].target_ne_m == (4.0, 50.0)
+    assert outs[-1].state.recovery_level == 2 and not outs[-1].stuck
+
+
+def test_hierarchical_goes_straight_to_level_2():
+    stuck_s = PlannerConfig().recovery.stuck_after_s
+    outs = _hold("hierarchical", stuck_s + 1.0)
+    assert _first_time(outs, 2) == pytest.approx(stuck_s, abs=0.25)
+    assert not any(o.state.recovery_level == 1 for o in outs)
+
+
+def test_a_stall_is_detected_while_the_map_keeps_changing():
+    # Two maps that differ in 4 % of their cells: every cycle replans, yet the vehicle
+    # that does not move is found stuck after stuck_after_s.
+    a = make_map(100.0, 0.5)
+    b = make_map(100.0, 0.5, high=(slice(0, 8), slice(0, 200)), high_cost=0.9)
+    stuck_s = PlannerConfig().recovery.stuck_after_s
+    outs = _hold("hierarchical", stuck_s + 1.0, maps=[a, b])
+    assert all(o.replanned for o in outs[1:])
+    assert all(o.map_changed_fraction == 0.0 for o in outs)  # reported after the replan
+    assert _first_time(outs, 2) == pytest.approx(stuck_s, abs=0.25)
+
+
+def test_a_recovery_ends_past_the_costly_ground_only():
+    # A band of cost 1 from north 45 to 60; a level-2 recovery that has made its
+    # progress ends on cheap ground with nothing costly ahead, not inside the band.
+    pmap = band_map((45.0, 60.0))
+    cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False)
+
+    def next_level(north: float) -> int:
+        state = PlannerState(recovery_level=2, recovery_entry_togo=1e6, best_togo_s=10.0)
+        inputs = PlannerInputs(DwaState(north, 30.0, 0.0, 4.0), pmap, (90.0, 30.0), 10.0)
+        return step(state, inputs, cfg).state.recovery_level
+
+    assert next_level(50.0) == 2  # inside the band
+    assert next_level(42.0) == 2  # just before it: the crossing is next on the path
+    assert next_level(65.0) == 0  # past it

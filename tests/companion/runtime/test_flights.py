@@ -16,6 +16,7 @@ import threading
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -202,9 +203,9 @@ async def test_a_stalled_planner_means_zero_velocity_within_the_ttl(
     last_return: list[float] = []
     calls = [0]
 
-    def stalling_step(*args: object, **kw: object) -> object:
+    def stalling_step(*args: Any, **kw: Any) -> object:
         calls[0] += 1
-        if calls[0] > 60:  # about six seconds into the transit
+        if args[1].vehicle.north_m > 15.0:  # the planner's input: well into the transit
             stall.set()
             release.wait(30.0)
         out = real_step(*args, **kw)  # type: ignore[arg-type]
@@ -245,23 +246,34 @@ async def test_a_cut_link_stops_commanding_and_the_vehicle_holds_when_it_is_back
     events = result.run.events
     assert any(e.startswith("link lost") for e in events), events
     assert result.run.mission_state == "aborted"
-    # The companion sent nothing while it saw the link down.
+    # The companion sent nothing while it saw the link down (from the first tick after
+    # it saw the loss to the status poll that saw it back).
     records = list(read_log(result.flight_log))
     lost = [
         r.time_s
         for r in records
         if r.channel == "/mission" and r.payload["to_state"] == "link_lost"
     ]
-    ended = [
-        r.time_s for r in records if r.channel == "/mission" and r.payload["to_state"] == "aborted"
+    back = [
+        r.time_s for r in records if r.channel == "/events" and r.payload["kind"] == "link back"
     ]
-    assert lost and ended and ended[0] - lost[0] > 2.5  # a real window to look into
+    assert lost and back and back[0] - lost[0] > 1.0  # a real window to look into
     sent_meanwhile = [
         r
         for r in records
-        if r.channel == "/setpoints" and lost[0] + 0.1 < r.time_s < ended[0] - 2.0
+        if r.channel == "/setpoints"
+        and r.payload["source"] != "zero"
+        and lost[0] < r.time_s < back[0]
     ]
     assert sent_meanwhile == []
+    quiet = [
+        r for r in records if r.channel == "/setpoints" and lost[0] + 0.1 < r.time_s < back[0] - 0.6
+    ]
+    assert quiet == []
+    # On the wire once the link is back: zero horizontal velocity only (MAVSDK's own
+    # re-send repeats the zero the companion sent when it saw the loss).
+    after_cut = [s for s in result.setpoints_at_vehicle if s.time_s > cut_at[0] + 5.0]
+    assert after_cut and all(s.horizontal_m_s < 1e-3 for s in after_cut)
     # Back on the link, the vehicle was told to hold: the truth log ends in HOLD.
     assert truth_track(result)[-1][3] == "AUTO.LOITER"
 
@@ -285,9 +297,9 @@ async def test_a_stuck_perception_worker_means_zero_velocity_then_hold(
     last_return: list[float] = []
     calls = [0]
 
-    def stalling_step(*args: object, **kw: object) -> object:
+    def stalling_step(*args: Any, **kw: Any) -> object:
         calls[0] += 1
-        if calls[0] > 150:  # well into the transit (about 15 frames a second)
+        if args[2].north_m > 15.0:  # the frame's pose: well into the transit
             stall.set()
             release.wait(30.0)
         out = real_step(*args, **kw)  # type: ignore[arg-type]

@@ -20,6 +20,7 @@ import pytest
 from companion.runtime.app import Application, Command, RunOptions
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.config import AppConfig, FailsafeConfig
+from companion.runtime.mission_runner import Phase
 from companion.runtime.timebase import AttitudeSample, PositionSample
 from mission.model import parse_mission
 
@@ -56,6 +57,10 @@ def app() -> Iterator[Application]:
         ),
     )
     application = make_app(config)
+    # In transit, with the perception worker keeping up (the camera's age is what
+    # these tests vary; perception staleness has tests of its own below).
+    application.runner.phase = Phase.TRANSIT
+    application.last_perception_s = NOW_S + 1e6
     try:
         yield application
     finally:
@@ -166,6 +171,8 @@ def test_command_just_over_the_ttl_is_zero(app: Application) -> None:
 def test_default_ttl_boundary() -> None:
     """With the shipped 0.3 s: exactly 0.3 s old is used, a microsecond more is not."""
     application = make_app(AppConfig())
+    application.runner.phase = Phase.TRANSIT
+    application.last_perception_s = 1e6
     try:
         at_altitude(application, 15.0)
         application.commands.publish(command(1.5, 0.0, 0.0))
@@ -316,3 +323,20 @@ async def test_pose_at_times_out_when_telemetry_stops(app: Application) -> None:
     app.poses.add_position(PositionSample(10.0, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0))
     app.poses.add_attitude(AttitudeSample(10.0, 0.0, 0.0, 0.0, 0.0))
     assert await app._pose_at(10.5, wait_s=0.05) is None
+
+
+def test_outside_transit_only_zero_is_sent(app: Application) -> None:
+    fresh(app)
+    at_altitude(app, 15.0)
+    app.runner.phase = Phase.FAILSAFE
+    setpoint, source, _ = app.setpoint_for(NOW_S + 0.01)
+    assert source == "zero" and setpoint.forward_m_s == 0.0 and setpoint.yawspeed_deg_s == 0.0
+
+
+def test_a_stuck_perception_worker_means_zero(app: Application) -> None:
+    fresh(app)
+    at_altitude(app, 15.0)
+    app.last_perception_s = NOW_S - CAMERA_ZERO_S  # exactly at the limit: still flown
+    assert app.setpoint_for(NOW_S)[1] == "planner"
+    app.last_perception_s = NOW_S - CAMERA_ZERO_S - TINY_S
+    assert app.setpoint_for(NOW_S)[1] == "zero"
