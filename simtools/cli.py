@@ -82,6 +82,11 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
         default="progress",
         help="local planner objective: the critics (default) or the paper's literal G",
     )
+    plan.add_argument(
+        "--local-recovery",
+        action="store_true",
+        help="semantic-dwa recovers without a global path (commits straight to the goal)",
+    )
     plan.set_defaults(handler=_plan)
 
     gate = groups["train"].add_parser("gate", help="train the keyframe gate on flights over worlds")
@@ -119,6 +124,7 @@ def _plan(args: argparse.Namespace) -> int:
         mission,
         args.home,
         args.objective,
+        args.local_recovery,
     )
     flight, bound, dwa = report.flight, report.bound, report.dwa
     print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'plan.png'}")

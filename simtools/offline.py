@@ -23,7 +23,7 @@ from companion.planning.costmap import (
 )
 from companion.planning.costs import CostProfile, get_profile
 from companion.planning.dwa import DwaConfig
-from companion.planning.planner import PlannerConfig
+from companion.planning.planner import PlannerConfig, RecoveryConfig
 from mission.model import Mission, PointNE
 from simtools.simulate import Flight, fly
 
@@ -174,7 +174,9 @@ def evaluate(
                 site.unreliable,
                 start,
                 goal,
-                replace(cfg, kind="dwa"),
+                # The baseline recovers as always (a local-only recovery is the
+                # semantic planner's variant, not the baseline's).
+                replace(cfg, kind="dwa", recovery=replace(cfg.recovery, global_path=True)),
                 max_time_s=max_time_s,
             )
         )
@@ -229,20 +231,26 @@ def run_plan(
     mission: Mission | None = None,
     home_ne_m: tuple[float, float] | None = None,
     objective: str = "progress",
+    local_recovery: bool = False,
 ) -> PlanReport:
     """Fly ``planner`` from start to goal over the world (and dwa beside it, for the
     avoided share); write trajectory.csv and plan.png.
 
     ``mission``'s geofence and no-fly polygons become obstacles, placed with home at
     ``home_ne_m`` (world metres; default the start). ``objective`` names the local
-    planner's objective (``progress``, or the paper's literal ``paper``).
+    planner's objective (``progress``, or the paper's literal ``paper``);
+    ``local_recovery`` keeps semantic-dwa's recoveries free of a global path
+    (``RecoveryConfig.global_path`` False).
     """
     world = load_world(world_dir)
     static = None
     if mission is not None:
         static = mission_obstacles(world, mission, home_ne_m or start)
     site = prepare_site(world, profile_name, altitude_m, static)
-    config = PlannerConfig(dwa=DwaConfig(objective=objective))
+    config = PlannerConfig(
+        dwa=DwaConfig(objective=objective),
+        recovery=RecoveryConfig(global_path=not local_recovery),
+    )
     report = evaluate(site, start, goal, planner, max_time_s, config=config)
     out.mkdir(parents=True, exist_ok=True)
     write_trajectory(report.flight, out / "trajectory.csv")

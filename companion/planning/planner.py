@@ -28,6 +28,9 @@ gets a short look only. Recovery levels:
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
      (:attr:`PlannerOutput.stuck` is set while it does).
+With ``RecoveryConfig.global_path`` False, semantic-dwa recovers without a
+global path: level 1 (and 2) fly straight to the goal with the exposure
+critic off, progress as distance; level 3 as above.
 ``hierarchical`` goes from level 0 straight to level 2 (it already follows
 the path: level 1 would change nothing). An objective without a progress critic
 (``paper``) recovers with the default critics, which can follow the field.
@@ -110,6 +113,9 @@ class RecoveryConfig:
             ground costlier than ``exit_cost``.
         back_off_m: level 3 backs off toward the point of the recent trajectory this
             far (metres) from the vehicle.
+        global_path: recoveries of the kinds that fly without a global path plan one
+            (levels 1 and 2 follow it); False keeps them local: level 1 commits
+            straight to the goal with the exposure critic off, no path, no field.
         path_margin_m: semantic-dwa's recovery path keeps this far off costly ground
             (``GlobalConfig.cost_margin_m`` for its search): it joins the path from
             where it dawdled, with its own momentum, and tracks it less closely than
@@ -130,6 +136,7 @@ class RecoveryConfig:
     costly_min_m: float = 2.0
     back_off_m: float = 5.0
     path_margin_m: float = 1.0
+    global_path: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.slow_below < 1 or not self.slow_after_s > 0:
@@ -227,7 +234,8 @@ class PlannerOutput:
     """One cycle's decision and the next state.
 
     ``cycle_s`` times the local planner only, ``global_s`` the global part;
-    ``map_changed_fraction`` is the share of cells changed since the last plan;
+    ``map_changed_fraction`` is the share of cells changed since the last plan (1 before
+    the first; on a replan, the change that triggered it);
     ``togo`` the to-go measure now; ``recovery_level`` the level this cycle flew
     (0-3, module docstring) and ``recovery`` its name ("", "follow-path",
     "commit", "back-off"); ``stuck`` is True while level 3 backs off (the flight
@@ -330,7 +338,7 @@ def step(
     goal_dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
     at_goal = goal_dist < cfg.goal_tolerance_m
     level = state.recovery_level
-    uses_global = cfg.kind == "hierarchical" or level >= 1
+    uses_global = cfg.kind == "hierarchical" or (level >= 1 and rec.global_path)
     changed = (
         1.0 if state.planned_on is None else map_changed_fraction(state.planned_on, inputs.pmap)
     )
@@ -338,7 +346,7 @@ def step(
     path = state.path
     if uses_global and (ctg is None or should_replan(last_plan, now, changed, cfg.global_search)):
         path, ctg = plan_path(inputs.pmap, here, goal, cfg.global_search)
-        planned_on, last_plan, replanned, changed = inputs.pmap, now, True, 0.0
+        planned_on, last_plan, replanned = inputs.pmap, now, True
     elif uses_global and ctg is not None:
         path = path_from(ctg, here)  # a traceback from here: no new search
     if (
@@ -369,8 +377,8 @@ def step(
             weights=objective_weights("progress", local.max_speed_m_s, k),
         )
         local = local.plain if cfg.kind == "dwa" else local
-    if level >= 2:
-        local = local.without_exposure
+    if level >= 2 or (level == 1 and not uses_global):
+        local = local.without_exposure  # commit (without a path: straight to the goal)
     samples = state.samples or local.samples
     if level == 3:
         # Back off: distance to the trail point is the progress, no field, no arrival.
@@ -469,6 +477,7 @@ def step(
             and not crossing
             and (
                 cfg.kind == "hierarchical"
+                or active is None
                 or _straight_cost(inputs.pmap, here, goal, cfg.global_search.cost_weight)
                 <= (1.0 + rec.exit_slack) * togo
             )

@@ -64,6 +64,7 @@ from companion.runtime.autopilot import Autopilot, BodyVelocity
 from companion.runtime.config import AppConfig
 from companion.runtime.flightlog import FlightLog
 from companion.runtime.mission_runner import MissionRunner, Phase
+from companion.runtime.notify import Notifier, watchdog_task
 from companion.runtime.slots import LatestSlot
 from companion.runtime.timebase import (
     AttitudeSample,
@@ -296,10 +297,14 @@ class Application:
         self.last_admissible_s: float | None = None
         self.last_perception_s: float | None = None
         self.events: list[str] = []
+        # systemd's notify socket; a no-op outside a Type=notify service.
+        self.notifier = Notifier.from_environment()
 
     # ----------------------------------------------------------- logging
     def record(self, channel: str, payload: dict[str, Any]) -> None:
         """One flight-log message, stamped with its payload's ``time_s`` (vehicle seconds)."""
+        if channel == "/mission":  # a transition: `systemctl status` shows the newest
+            self.notifier.status(f"mission {payload['to_state']}: {payload['reason']}")
         if self.flight_log is not None:
             self.flight_log.write(channel, float(payload["time_s"]), payload)
 
@@ -353,17 +358,24 @@ class Application:
                 tg.create_task(self._setpoints(), name="setpoints"),
                 tg.create_task(self._watchdogs(), name="watchdogs"),
                 tg.create_task(self._costmap_log(), name="costmap-log"),
+                # On the loop itself: a blocked loop stops the pings (systemd WatchdogSec).
+                tg.create_task(watchdog_task(self.notifier), name="systemd-watchdog"),
             ]
             stopper = tg.create_task(self._stop_on(shutdown), name="shutdown")
+            mission = tg.create_task(self.runner.run(), name="mission")
+            # run() entered the link before this, and the runner is started: start-up done.
+            self.notifier.ready()
             try:
-                await tg.create_task(self.runner.run(), name="mission")
+                await mission
             finally:
+                self.notifier.stopping()
                 stopper.cancel()
                 for task in background:
                     task.cancel()
 
     async def _stop_on(self, shutdown: Awaitable[object]) -> None:
         await shutdown
+        self.notifier.stopping()  # now, not after the hold path: a stop, not a hang
         self.runner.request_abort("shutdown requested (signal)")
 
     def result(self) -> RunResult:

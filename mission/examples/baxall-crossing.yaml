@@ -11,4 +11,7 @@ goal_tolerance_m: 3.0
 geofence:
   polygon: [[-8, -8], [-8, 145], [145, 145], [145, -8]]
   max_altitude_m: 60.0
+# A no-fly square across the straight line, to show it is planned around.
+no_fly:
+  - [[62, 62], [62, 76], [76, 76], [76, 62]]
 end_action: land

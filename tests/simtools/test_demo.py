@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import csv
+import itertools
+import math
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from companion.runtime.flightlog import read_log
+from mission.model import PointNE, load_mission, point_in_polygon
+
+ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -26,13 +34,33 @@ def test_companion_demo_flies_the_crossing_and_reports(tmp_path: Path) -> None:
     assert m, last
     flight_m, unreliable_m = float(m.group(1)), float(m.group(2))
     keyframes, frames = int(m.group(3)), int(m.group(4))
-    # Home (0, 0) to the goal (135, 135): at least the straight line, 190.9 m.
-    assert 190.0 < flight_m < 1.5 * 190.9
+    # Home (0, 0) to the goal (135, 135): the straight line is 190.9 m.
+    assert 190.9 - 3.0 - 1.0 < flight_m < 1.5 * 190.9  # stops within the 3 m tolerance
     # The roads cross the whole site, so some unreliable ground must be crossed; the
     # straight line crosses about 20 m of it and the semantic planner keeps well under.
     assert 2.0 < unreliable_m < 30.0
     assert 0 < keyframes < frames
     for name in ("flight.mcap", "truth.csv", "report.png", "summary.md"):
         assert (out / name).stat().st_size > 0, name
+    # From the mock's truth: inside the fence throughout, never in the no-fly square
+    # that lies across the straight line, and at the goal at the end.
+    mission = load_mission(ROOT / "mission" / "examples" / "baxall-crossing.yaml")
+    assert mission.geofence is not None and len(mission.no_fly) == 1
+    with (out / "truth.csv").open(newline="") as f:
+        track = [(float(r["true_north_m"]), float(r["true_east_m"])) for r in csv.DictReader(f)]
+    zone, fence = mission.no_fly[0], mission.geofence.polygon
+    assert not any(point_in_polygon(PointNE(n, e), zone) for n, e in track)
+    assert all(point_in_polygon(PointNE(n, e), fence) for n, e in track)
+    end = track[-1]
+    assert math.hypot(end[0] - 135.0, end[1] - 135.0) < mission.goal_tolerance_m + 2.0
+    # The companion's own setpoints in transit, while segmentation ran (MAVSDK's
+    # automatic re-send would hide a stalled sender at the vehicle).
+    records = list(read_log(out / "flight.mcap"))
+    transit = next(
+        r.time_s for r in records if r.channel == "/mission" and r.payload["to_state"] == "transit"
+    )
+    sent = [r.time_s for r in records if r.channel == "/setpoints" and r.time_s > transit]
+    gaps_ms = sorted(1000.0 * (b - a) for a, b in itertools.pairwise(sent))
+    assert len(sent) > 200 and gaps_ms[int(0.99 * len(gaps_ms))] < 75.0
     # Only what the user needs on stdout: no MAVSDK debug or info line.
     assert not re.search(r"\|\s*(Debug|Info)\s*\]", done.stdout + done.stderr)

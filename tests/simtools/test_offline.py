@@ -52,6 +52,28 @@ def test_plan_prints_the_bound_and_the_avoided_share(tmp_path: Path, capsys) -> 
     assert re.search(r"^dwa: flight_m=[\d.]+ unreliable_m=[\d.]+ .*flown in this run", text, re.M)
     assert re.search(r"^avoided=(-?[\d.]+|nan) ", text, re.M)
     assert (tmp_path / "trajectory.csv").exists() and (tmp_path / "plan.png").exists()
+    # The bound at the planner's own k (20) beside the k = 10.
+    assert re.search(
+        r"^bound at the planner's k=20: flight_m=[\d.]+ unreliable_m=[\d.]+ ", text, re.M
+    )
+
+
+def test_plan_local_recovery_flies_no_global_path(monkeypatch, tmp_path: Path) -> None:
+    from companion.planning import planner as planner_mod
+
+    kinds = []
+    real = planner_mod.plan_path
+
+    def spy(*args, **kwargs):
+        kinds.append(args[3].cost_weight)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(planner_mod, "plan_path", spy)
+    args = ["plan", "--world", str(_world("baxall")), "--start", "10,10", "--goal", "40,60"]
+    args += ["--planner", "semantic-dwa", "--local-recovery", "--out", str(tmp_path)]
+    assert main(args) == 0
+    # Only the dwa baseline (k = 0) may plan a path; semantic-dwa (k = 20) never does.
+    assert all(k == 0.0 for k in kinds), kinds
 
 
 def test_mission_geofence_and_no_fly_become_obstacles() -> None:

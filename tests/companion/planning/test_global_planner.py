@@ -97,7 +97,7 @@ def test_planner_replans_only_when_the_map_changed_enough():
     big = np.array(a.cost)
     big[:20, :] = 1.0
     out4 = step(out3.state, PlannerInputs(v, replace(a, cost=big), (50, 50), 7.0), cfg)
-    assert out4.replanned
+    assert out4.replanned and out4.map_changed_fraction > 0.02  # what triggered it
 
 
 def test_lower_bound_takes_the_gap_and_prices_unreliable_ground():

@@ -3,7 +3,13 @@ import pytest
 
 from companion.planning import planner as planner_mod
 from companion.planning.dwa import DwaState
-from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
+from companion.planning.planner import (
+    PlannerConfig,
+    PlannerInputs,
+    PlannerState,
+    RecoveryConfig,
+    step,
+)
 from simtools.simulate import fly
 from tests.companion.planning.helpers import band_map, make_map
 
@@ -111,7 +117,7 @@ def test_a_stall_is_detected_while_the_map_keeps_changing():
     stuck_s = PlannerConfig().recovery.stuck_after_s
     outs = _hold("hierarchical", stuck_s + 1.0, maps=[a, b])
     assert all(o.replanned for o in outs[1:])
-    assert all(o.map_changed_fraction == 0.0 for o in outs)  # reported after the replan
+    assert all(o.map_changed_fraction > 0.02 for o in outs)  # what triggered each replan
     assert _first_time(outs, 2) == pytest.approx(stuck_s, abs=0.25)
 
 
@@ -129,3 +135,17 @@ def test_a_recovery_ends_past_the_costly_ground_only():
     assert next_level(50.0) == 2  # inside the band
     assert next_level(42.0) == 2  # just before it: the crossing is next on the path
     assert next_level(65.0) == 0  # past it
+
+
+def test_a_local_recovery_plans_no_global_path(monkeypatch: pytest.MonkeyPatch):
+    # semantic-dwa with RecoveryConfig(global_path=False): the band without a gap is
+    # crossed after a recovery, and no global search is ever made.
+    def no_search(*args, **kwargs):
+        raise AssertionError("a global search was made")
+
+    monkeypatch.setattr(planner_mod, "plan_path", no_search)
+    pmap = band_map((45.0, 60.0))
+    cfg = PlannerConfig(kind="semantic-dwa", recovery=RecoveryConfig(global_path=False))
+    f = fly(pmap, pmap.cost > 0.5, (10.0, 30.0), (90.0, 30.0), cfg, max_time_s=150.0)
+    assert f.reached and f.recoveries >= 1
+    assert f.longest_hover_s < 2.0, f.longest_hover_s

@@ -23,7 +23,7 @@ import pytest
 import companion.runtime.app as app_module
 from companion.runtime.config import AppConfig, FailsafeConfig
 from companion.runtime.flightlog import read_log
-from mission.model import Mission, PointNE, parse_mission, point_in_polygon
+from mission.model import Mission, PointNE, load_mission, parse_mission, point_in_polygon
 from simtools.demo import DemoResult, FlightHandles, demo_config, run_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -93,22 +93,31 @@ async def wait_for_mode(handles: FlightHandles, modes: tuple[str, ...], timeout_
 OFFBOARD = ("OFFBOARD", "GUIDED")
 
 
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-async def test_the_pipeline_flies_the_crossing_around_the_no_fly_zone(
+BAXALL_CROSSING = (
+    Path(__file__).resolve().parents[3] / "mission" / "examples" / "baxall-crossing.yaml"
+)
+
+
+# The PX4 flavour flies the same mission through `companion demo` (tests/simtools).
+@pytest.mark.parametrize("flavour", ["ardupilot"])
+async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     tmp_path: Path, flavour: str
 ) -> None:
-    mission = crossing()
+    mission = load_mission(BAXALL_CROSSING)
+    assert mission.geofence is not None and mission.no_fly
     result = await fly(tmp_path, flavour, mission)
     assert result.run.mission_state == "done", result.run.events
     track = truth_track(result)
+    goal = mission.goal
+    # At the goal (the truth, not the estimate: the tolerance plus the mock's drift);
+    # the last rows are after landing, which happens where it arrived.
     end_n, end_e, _, _ = track[-1]
-    # The truth, not the estimate: within the tolerance plus the drift the mock adds.
-    assert math.hypot(end_n - 60.0, end_e - 60.0) < 3.0 + 2.0
-    zone = tuple(PointNE(n, e) for n, e in NO_FLY)
-    fence = tuple(PointNE(n, e) for n, e in FENCE)
+    assert math.hypot(end_n - goal.north_m, end_e - goal.east_m) < mission.goal_tolerance_m + 2.0
+    zone = mission.no_fly[0]
+    fence = mission.geofence.polygon
     assert not any(point_in_polygon(PointNE(n, e), zone) for n, e, _, _ in track)
     assert all(point_in_polygon(PointNE(n, e), fence) for n, e, _, _ in track)
-    assert max(alt for _, _, alt, _ in track) < 40.0
+    assert max(alt for _, _, alt, _ in track) < mission.geofence.max_altitude_m
     # Setpoints as they reached the vehicle's socket, while it flew under the companion.
     times = [s.time_s for s in result.setpoints_at_vehicle]
     assert len(times) > 100

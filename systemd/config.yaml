@@ -1,0 +1,34 @@
+# /etc/companion/config.yaml: settings of `companion run --config`.
+# Keys are the fields of companion/runtime/config.py AppConfig (unknown keys
+# are errors, so a typo stops the start instead of falling back to a default).
+# The values below are the defaults; delete a line to keep the default.
+
+setpoint_rate_hz: 20.0        # velocity setpoints to the autopilot (>= 5 Hz)
+planner_rate_hz: 10.0         # planning cycles
+segmentation_backend: onnx    # onnx (the runtime) or torch (needs torch)
+segmentation_threads: 2       # intra-op threads of ONNX Runtime
+gate: learned                 # learned (the keyframe gate) or always
+# segmentation_weights and gate_weights default to the files shipped in the
+# package (companion/data/weights); set absolute paths to use others:
+# segmentation_weights: /var/lib/companion/weights/canh-sdd.onnx
+# gate_weights: /var/lib/companion/weights/gate.json
+map_resolution_m: 1.0         # cost-map cell size
+map_margin_m: 15.0            # map = geofence (or targets) plus this margin
+altitude_gain_per_s: 0.8      # vertical speed per metre of altitude error
+max_climb_m_s: 1.5
+costmap_interval_s: 1.0       # cost-map snapshot to the flight log
+
+failsafe:                     # every time in seconds
+  command_ttl_s: 0.3          # older planner command -> zero velocity
+  hold_after_s: 2.0           # no planner command -> hold, mission aborted
+  camera_zero_after_s: 1.0    # no camera frame -> zero velocity
+  camera_end_after_s: 10.0    # no camera frame -> the mission's end action
+  link_wait_s: 30.0           # MAVLink lost: wait this long for it to return
+  low_battery_pct: 20.0       # at or below: return to launch
+  no_admissible_hold_s: 5.0   # no admissible trajectory -> hold and report
+
+camera:                       # intrinsics and mount of the camera
+  width_px: 640
+  height_px: 480
+  hfov_deg: 70.0
+  mount_pitch_deg: 0.0        # forward tilt from nadir (0 = straight down)
