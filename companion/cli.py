@@ -23,6 +23,7 @@ from companion.perception import cli as perception_cli
 from companion.report import add_report_parser
 
 PLUGIN_GROUP = "companion.commands"
+EXIT_ABORTED = 4
 
 
 async def _link_check(url: str, timeout_s: float) -> int:
@@ -71,7 +72,9 @@ async def _run_mission(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     print(result.line(), flush=True)
-    return 0 if result.mission_state == "done" else 1
+    # 4: the mission ended early (a failsafe acted); a service must not restart and
+    # fly it again from preflight (RestartPreventExitStatus in systemd/).
+    return 0 if result.mission_state == "done" else EXIT_ABORTED
 
 
 def _run_command(args: argparse.Namespace) -> int:

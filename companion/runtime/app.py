@@ -496,6 +496,10 @@ class Application:
 
     async def _perception(self) -> None:
         loop = asyncio.get_running_loop()
+        # Every map and event is stamped in vehicle time, the flight log's one time
+        # base: wait for the first stamped telemetry to fix the clock offset.
+        while self.clock.offset_s is None:  # noqa: ASYNC110 - set by the pose tasks
+            await asyncio.sleep(0.05)
         cmap = empty_costmap(self.grid, self.static)
         if self.options.world is not None:
             cmap = await self._seeded(cmap)

@@ -220,6 +220,9 @@ class MissionRunner:
             return bool(await tel.health_all_ok())
 
         await self._until("health OK", healthy, 90.0, 0.25)
+        if await tel.armed():
+            # A restarted companion must never take over a flight in progress.
+            raise CompanionError("the vehicle is already armed: not taking over a flight")
 
         async def seeing() -> bool:
             return app.frames_seen > 0

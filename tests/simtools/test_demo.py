@@ -9,6 +9,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -62,5 +63,32 @@ def test_companion_demo_flies_the_crossing_and_reports(tmp_path: Path) -> None:
     sent = [r.time_s for r in records if r.channel == "/setpoints" and r.time_s > transit]
     gaps_ms = sorted(1000.0 * (b - a) for a, b in itertools.pairwise(sent))
     assert len(sent) > 200 and gaps_ms[int(0.99 * len(gaps_ms))] < 75.0
+    check_final_map(records)
     # Only what the user needs on stdout: no MAVSDK debug or info line.
     assert not re.search(r"\|\s*(Debug|Info)\s*\]", done.stdout + done.stderr)
+    assert not re.search(r"(DEBUG|INFO) mavsdk:", done.stdout + done.stderr)
+
+
+def check_final_map(records: list[Any]) -> None:
+    """The cost map the camera built: it covers ground along the flight, and the
+    world's unreliable ground (roads) costs clearly more there than the rest."""
+    import numpy as np
+
+    from companion.core.sitemap import load_world
+    from companion.runtime.flightlog import decode_png_b64
+
+    last = max((r for r in records if r.channel == "/costmap"), key=lambda r: r.time_s)
+    p = last.payload
+    cost = decode_png_b64(p["cost_png_b64"]).astype(np.float64) / 255.0
+    assert cost.shape == (p["rows"], p["cols"])
+    ii, jj = np.mgrid[0 : p["rows"], 0 : p["cols"]]
+    north = p["origin_north_m"] + (ii + 0.5) * p["resolution_m"] + 10.0  # home at world (10, 10)
+    east = p["origin_east_m"] + (jj + 0.5) * p["resolution_m"] + 10.0
+    world = load_world(ROOT / "sitl_mock" / "worlds" / "baxall")
+    row, col, inside = world.pixel_of(north, east)
+    seen = inside & (np.abs(cost - 0.5) > 0.05)  # moved away from the prior
+    assert seen.mean() > 0.05, seen.mean()
+    bad = np.zeros_like(seen)
+    bad[inside] = world.unreliable_mask()[row[inside], col[inside]]
+    assert (seen & bad).sum() > 20 and (seen & ~bad).sum() > 20
+    assert cost[seen & bad].mean() > cost[seen & ~bad].mean() + 0.2
