@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import math
+import os
 import re
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +19,7 @@ import pytest
 
 from companion.runtime.flightlog import read_log
 from mission.model import PointNE, load_mission, point_in_polygon
+from tests.companion.runtime.test_notify import bind, drain
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -22,14 +27,39 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def test_companion_demo_flies_the_crossing_and_reports(tmp_path: Path) -> None:
+    """The whole program, as a user (and systemd) runs it: one flight checked for
+    its result line, its files, the truth, its own setpoints, the map it built, its
+    terminal output and the systemd notifications it sent."""
     out = tmp_path / "demo"
-    done = subprocess.run(
-        [sys.executable, "-m", "companion", "demo", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=420,
-    )
+    sock, address = bind(tmp_path, "path")
+    sock.settimeout(0.05)
+    got: list[tuple[float, str]] = []
+    stop = threading.Event()
+
+    def listen() -> None:  # the fake service manager, beside the flight
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                got.append((time.monotonic(), sock.recv(4096).decode()))
+
+    listener = threading.Thread(target=listen, name="fake-systemd")
+    listener.start()
+    env = {**os.environ, "NOTIFY_SOCKET": address, "WATCHDOG_USEC": "2000000"}
+    env.pop("WATCHDOG_PID", None)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "companion", "demo", "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=420,
+            env=env,
+        )
+    finally:
+        stop.set()
+        listener.join()
+        got += [(time.monotonic(), m) for m in drain(sock)]
+        sock.close()
     assert done.returncode == 0, done.stdout + done.stderr
+    check_notifications(got)
     last = done.stdout.strip().splitlines()[-1]
     m = re.fullmatch(r"reached=true flight_m=(\S+) unreliable_m=(\S+) keyframes=(\d+)/(\d+)", last)
     assert m, last
@@ -67,6 +97,21 @@ def test_companion_demo_flies_the_crossing_and_reports(tmp_path: Path) -> None:
     # Only what the user needs on stdout: no MAVSDK debug or info line.
     assert not re.search(r"\|\s*(Debug|Info)\s*\]", done.stdout + done.stderr)
     assert not re.search(r"(DEBUG|INFO) mavsdk:", done.stdout + done.stderr)
+
+
+def check_notifications(got: list[tuple[float, str]]) -> None:
+    """READY=1 once the link is up, WATCHDOG=1 from the loop throughout (every 1 s,
+    half of WATCHDOG_USEC), STATUS= per mission transition, then STOPPING=1."""
+    messages = [m for _, m in got]
+    ready, stopping = messages.index("READY=1"), messages.index("STOPPING=1")
+    assert ready < stopping
+    pings = [t for t, m in got[ready:stopping] if m == "WATCHDOG=1"]
+    assert len(pings) >= 3
+    gaps = [b - a for a, b in itertools.pairwise(pings)]
+    assert max(gaps) < 2.0, max(gaps)  # never a gap the watchdog would kill for
+    statuses = [m for m in messages if m.startswith("STATUS=mission ")]
+    assert any(m.startswith("STATUS=mission transit") for m in statuses), statuses
+    assert statuses[-1].startswith("STATUS=mission done"), statuses
 
 
 def check_final_map(records: list[Any]) -> None:

@@ -8,7 +8,6 @@ passed to the child as ``$NOTIFY_SOCKET`` (a path, and the abstract-namespace
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import os
 import socket
@@ -197,56 +196,5 @@ def test_a_process_without_its_watchdog_sends_no_pings(
     assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
 
 
-# ------------------------------------------------------------------ the program
-
-
-@pytest.mark.slow
-@pytest.mark.integration
-@pytest.mark.timeout(420)
-def test_companion_demo_flight_notifies_systemd(tmp_path: Path) -> None:
-    """The whole program (``companion demo``: the mock and ``run()``, the same
-    ``Application.serve``) under a fake manager: READY=1 once the link is up,
-    WATCHDOG=1 from the loop throughout, STATUS= per mission transition, then
-    STOPPING=1. One socket form only: a flight takes minutes, and both forms are
-    covered by the tests above."""
-    sock, address = bind(tmp_path, "path")
-    sock.settimeout(0.05)
-    env = {**os.environ, "NOTIFY_SOCKET": address, "WATCHDOG_USEC": "2000000"}
-    env.pop("WATCHDOG_PID", None)
-    exe = Path(sys.executable).parent / "companion"
-    output_file = tmp_path / "demo.out"
-    with output_file.open("wb") as out:  # a file, not a pipe nobody drains while it flies
-        child = subprocess.Popen(
-            [str(exe), "demo", "--out", str(tmp_path / "demo")],
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
-    got: list[tuple[float, str]] = []
-    try:
-        while child.poll() is None:
-            with contextlib.suppress(TimeoutError):
-                got.append((time.monotonic(), sock.recv(4096).decode()))
-        output = output_file.read_text(encoding="utf-8", errors="replace")
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-        got += [(time.monotonic(), m) for m in drain(sock)]
-        sock.close()
-    assert child.returncode == 0, output[-3000:]
-    messages = [m for _, m in got]
-    ready = messages.index("READY=1")
-    stopping = messages.index("STOPPING=1")
-    assert ready < stopping
-    pings = [t for t, m in got[ready:stopping] if m == "WATCHDOG=1"]
-    flight_s = got[stopping][0] - got[ready][0]
-    print(f"demo: {len(pings)} pings over {flight_s:.1f} s; statuses:")
-    print("\n".join(m for m in messages if m.startswith("STATUS=")))
-    assert len(pings) >= 3
-    # Every 1 s (half of 2 s): never a gap the watchdog would kill for.
-    gaps = [b - a for a, b in itertools.pairwise(pings)]
-    assert max(gaps) < 2.0, max(gaps)
-    statuses = [m for m in messages if m.startswith("STATUS=mission ")]
-    assert any(m.startswith("STATUS=mission transit") for m in statuses), statuses
-    assert statuses[-1].startswith("STATUS=mission done"), statuses
+# The whole program under a fake manager (READY, WATCHDOG, STATUS, STOPPING while a
+# mission flies) is checked in tests/simtools/test_demo.py, on the demo's one flight.
