@@ -155,7 +155,7 @@ def instrumented(probe: Probe) -> Iterator[None]:
     setpoint_for: Callable[..., Any] = Application.setpoint_for
 
     def timed_perception(*args: Any) -> Any:
-        # _perception_step(state, frame_bgr, pose, time_s, gate, segmenter, config, previous)
+        # _perception_step(state, frame_bgr, pose, time_s, gate, segmenter, config)
         t0 = time.monotonic()
         out = perception_step(*args)
         t1 = time.monotonic()

@@ -117,6 +117,11 @@ class MjpegCamera:
             with contextlib.suppress(OSError):
                 await self._writer.wait_closed()
 
+    @property
+    def ended(self) -> bool:
+        """True once the stream has ended (the server closed it or sent garbage)."""
+        return self._failure is not None
+
     async def next_frame(self) -> Frame:
         """The newest frame not returned before; LinkError if none comes in time."""
         try:
@@ -250,6 +255,11 @@ class OpenCvCapture:
         self._latest = frame
         self.frames_received += 1
         self._fresh.set()
+
+    @property
+    def ended(self) -> bool:
+        """True once the source returned no frame (end of a file, a device lost)."""
+        return self._failure is not None
 
     async def next_frame(self) -> Frame:
         """The newest frame not returned before; LinkError if none comes in time."""

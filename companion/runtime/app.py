@@ -476,8 +476,7 @@ class Application:
                 frame = await cam.next_frame()
             except LinkError as exc:
                 log.warning("camera: %s", exc)
-                failure = getattr(cam, "_failure", None)
-                if failure is None:
+                if not cam.ended:
                     continue  # merely late: the watchdog judges the age
                 await asyncio.sleep(backoff_s)
                 backoff_s = min(backoff_s * 2, 5.0)
@@ -531,7 +530,6 @@ class Application:
                 self.gate,
                 self.segmenter,
                 config,
-                pmap,
             )
             self.perception_ms.append((time.perf_counter() - t0) * 1000.0)
             self.last_perception_s = time.monotonic()
@@ -568,7 +566,7 @@ class Application:
 
     async def _seeded(self, cmap: CostMap) -> CostMap:
         assert self.options.world is not None
-        world = load_world(self.options.world)
+        world = await asyncio.to_thread(load_world, self.options.world)
         home = await self.link.telemetry.home()
         north, east, _ = geodetic_to_ned(
             home.latitude_deg,
@@ -810,6 +808,8 @@ class Application:
                 continue
             pmap = snap.value.pmap
             g = pmap.grid
+            # PNG encoding of a whole map is CPU work: off the event loop.
+            cost_png, obstacle_png = await asyncio.to_thread(_map_pngs, pmap)
             self.record(
                 "/costmap",
                 {
@@ -819,10 +819,16 @@ class Application:
                     "resolution_m": g.resolution_m,
                     "rows": g.rows,
                     "cols": g.cols,
-                    "cost_png_b64": _png_b64((np.clip(pmap.cost, 0.0, 1.0) * 255).astype(np.uint8)),
-                    "obstacle_png_b64": _png_b64(pmap.obstacles.astype(np.uint8) * 255),
+                    "cost_png_b64": cost_png,
+                    "obstacle_png_b64": obstacle_png,
                 },
             )
+
+
+def _map_pngs(pmap: PlanningMap) -> tuple[str, str]:
+    """The planning cost (0-255 grey) and the obstacles as base64 PNGs, row 0 south."""
+    cost = (np.clip(pmap.cost, 0.0, 1.0) * 255).astype(np.uint8)
+    return _png_b64(cost), _png_b64(pmap.obstacles.astype(np.uint8) * 255)
 
 
 def _perception_step(
@@ -833,7 +839,6 @@ def _perception_step(
     gate: GateWeights | None,
     segmenter: Segmenter,
     config: PerceptionConfig,
-    previous: PlanningMap,
 ) -> tuple[PerceptionState, Any, PlanningMap | None]:
     """Gate, segment and fuse one frame; the new planning map if it was a keyframe."""
     new_state, result = perceive(state, frame_bgr, pose, time_s, gate, segmenter, config)
