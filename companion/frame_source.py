@@ -54,7 +54,50 @@ class Frame:
     capture_time_s: float | None = None
 
 
-class MjpegCamera:
+class _NewestFrame:
+    """The newest-frame-wins hand-over both sources share (event-loop side).
+
+    ``_deliver`` keeps only the newest frame and counts the ones nobody took;
+    ``next_frame`` waits for a frame not returned before. ``_failure`` says why a
+    source ended (None while it runs).
+    """
+
+    def __init__(self, url: str, connect_timeout_s: float, frame_timeout_s: float) -> None:
+        self.url = url
+        self.connect_timeout_s = connect_timeout_s
+        self.frame_timeout_s = frame_timeout_s
+        self._latest: Frame | None = None
+        self._fresh = asyncio.Event()
+        self._failure: BaseException | str | None = None
+        self.frames_received = 0
+        self.frames_dropped = 0
+
+    def _deliver(self, frame: Frame) -> None:
+        if self._fresh.is_set():
+            self.frames_dropped += 1  # the consumer had not taken the previous one
+        self._latest = frame
+        self.frames_received += 1
+        self._fresh.set()
+
+    @property
+    def ended(self) -> bool:
+        """True once the source has ended (closed, garbled, end of file, device lost)."""
+        return self._failure is not None
+
+    async def next_frame(self) -> Frame:
+        """The newest frame not returned before; LinkError if none comes in time."""
+        try:
+            async with asyncio.timeout(self.frame_timeout_s):
+                await self._fresh.wait()
+        except TimeoutError:
+            reason = f"source ended: {self._failure}" if self._failure else "no frame in time"
+            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
+        self._fresh.clear()
+        assert self._latest is not None
+        return self._latest
+
+
+class MjpegCamera(_NewestFrame):
     """``async with MjpegCamera(url) as cam: frame = await cam.next_frame()``.
 
     ``connect_timeout_s`` bounds the connection and the first headers;
@@ -67,19 +110,12 @@ class MjpegCamera:
         parts = urlsplit(url)
         if parts.scheme != "http" or not parts.hostname:
             raise LinkError(url, "expected http://HOST:PORT/PATH")
-        self.url = url
+        super().__init__(url, connect_timeout_s, frame_timeout_s)
         self._host = parts.hostname
         self._port = parts.port or 80
         self._path = parts.path or "/"
-        self.connect_timeout_s = connect_timeout_s
-        self.frame_timeout_s = frame_timeout_s
-        self._latest: Frame | None = None
-        self._fresh = asyncio.Event()
         self._reader_task: asyncio.Task[None] | None = None
         self._writer: asyncio.StreamWriter | None = None
-        self._failure: BaseException | None = None
-        self.frames_received = 0
-        self.frames_dropped = 0
 
     async def __aenter__(self) -> MjpegCamera:
         try:
@@ -147,20 +183,18 @@ class MjpegCamera:
                 if bgr is None:
                     log.warning("%s: undecodable JPEG part dropped", self.url)
                     continue
-                if self._fresh.is_set():
-                    self.frames_dropped += 1  # the consumer had not taken the previous one
                 index = headers.get("x-frame-index")
                 capture = headers.get("x-capture-time-s")
-                self._latest = Frame(
-                    bgr,
-                    time.monotonic(),
-                    int(index) if index else None,
-                    float(capture) if capture else None,
+                self._deliver(
+                    Frame(
+                        bgr,
+                        time.monotonic(),
+                        int(index) if index else None,
+                        float(capture) if capture else None,
+                    )
                 )
-                self.frames_received += 1
-                self._fresh.set()
         except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError) as exc:
-            self._failure = exc
+            self._failure = repr(exc)
             log.warning("%s: stream ended: %r", self.url, exc)
 
 
@@ -189,7 +223,7 @@ def _boundary(head: bytes) -> bytes | None:
     return None
 
 
-class OpenCvCapture:
+class OpenCvCapture(_NewestFrame):
     """``cv2.VideoCapture(source)`` read in its own thread; newest frame wins.
 
     ``source``: a device index (``"0"``), a file path, or a URL OpenCV opens
@@ -199,18 +233,11 @@ class OpenCvCapture:
     def __init__(
         self, source: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
     ) -> None:
-        self.url = source
-        self.connect_timeout_s = connect_timeout_s
-        self.frame_timeout_s = frame_timeout_s
+        super().__init__(source, connect_timeout_s, frame_timeout_s)
         self._capture: Any = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._latest: Frame | None = None
-        self._fresh = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._failure: str | None = None
-        self.frames_received = 0
-        self.frames_dropped = 0
 
     async def __aenter__(self) -> OpenCvCapture:
         self._loop = asyncio.get_running_loop()
@@ -248,30 +275,6 @@ class OpenCvCapture:
                 return
             frame = Frame(np.asarray(image, np.uint8), time.monotonic(), self.frames_received)
             self._loop.call_soon_threadsafe(self._deliver, frame)
-
-    def _deliver(self, frame: Frame) -> None:
-        if self._fresh.is_set():
-            self.frames_dropped += 1
-        self._latest = frame
-        self.frames_received += 1
-        self._fresh.set()
-
-    @property
-    def ended(self) -> bool:
-        """True once the source returned no frame (end of a file, a device lost)."""
-        return self._failure is not None
-
-    async def next_frame(self) -> Frame:
-        """The newest frame not returned before; LinkError if none comes in time."""
-        try:
-            async with asyncio.timeout(self.frame_timeout_s):
-                await self._fresh.wait()
-        except TimeoutError:
-            reason = self._failure or "no frame in time"
-            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
-        self._fresh.clear()
-        assert self._latest is not None
-        return self._latest
 
 
 FrameSource = MjpegCamera | OpenCvCapture

@@ -348,8 +348,12 @@ class Application:
     async def _serve(self, shutdown: Awaitable[object]) -> None:
         async with asyncio.TaskGroup() as tg:
             background = [
-                tg.create_task(self._positions(), name="pose-position"),
-                tg.create_task(self._attitudes(), name="pose-attitude"),
+                tg.create_task(
+                    self._stamped("LOCAL_POSITION_NED", self._take_position), name="pose-position"
+                ),
+                tg.create_task(
+                    self._stamped("ATTITUDE", self._take_attitude), name="pose-attitude"
+                ),
                 tg.create_task(self._vehicle_status(), name="vehicle-status"),
                 tg.create_task(self.link.keep_streams(), name="keep-streams"),
                 tg.create_task(self._camera(), name="camera"),
@@ -391,41 +395,32 @@ class Application:
             events=tuple(self.events),
         )
 
-    async def _positions(self) -> None:
+    async def _stamped(self, message_name: str, take: Any) -> None:
+        """Every ``message_name`` (raw, so that its ``time_boot_ms`` survives) to
+        ``take(vehicle_time_s, fields)``; each one also feeds the clock offset."""
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 
-        updates = MavlinkDirectAsync(self.link.system).subscribe_message("LOCAL_POSITION_NED")
+        updates = MavlinkDirectAsync(self.link.system).subscribe_message(message_name)
         try:
             async for message in updates:
-                f = json.loads(message.fields_json)
-                t = float(f["time_boot_ms"]) / 1000.0
+                fields = json.loads(message.fields_json)
+                t = float(fields["time_boot_ms"]) / 1000.0
                 self.clock.observe(t, time.monotonic())
-                sample = PositionSample(t, f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"])
-                self.poses.add_position(sample)
-                if self.armed and self.runner.phase.flying:
-                    here = (sample.north_m, sample.east_m)
-                    if self._last_ne is not None:
-                        self.flight_m += math.hypot(
-                            here[0] - self._last_ne[0], here[1] - self._last_ne[1]
-                        )
-                    self._last_ne = here
+                take(t, fields)
         finally:
             await updates.aclose()
 
-    async def _attitudes(self) -> None:
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+    def _take_position(self, t: float, f: dict[str, float]) -> None:
+        sample = PositionSample(t, f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"])
+        self.poses.add_position(sample)
+        if self.armed and self.runner.phase.flying:
+            here = (sample.north_m, sample.east_m)
+            if self._last_ne is not None:
+                self.flight_m += math.hypot(here[0] - self._last_ne[0], here[1] - self._last_ne[1])
+            self._last_ne = here
 
-        updates = MavlinkDirectAsync(self.link.system).subscribe_message("ATTITUDE")
-        try:
-            async for message in updates:
-                f = json.loads(message.fields_json)
-                t = float(f["time_boot_ms"]) / 1000.0
-                self.clock.observe(t, time.monotonic())
-                self.poses.add_attitude(
-                    AttitudeSample(t, f["roll"], f["pitch"], f["yaw"], f["yawspeed"])
-                )
-        finally:
-            await updates.aclose()
+    def _take_attitude(self, t: float, f: dict[str, float]) -> None:
+        self.poses.add_attitude(AttitudeSample(t, f["roll"], f["pitch"], f["yaw"], f["yawspeed"]))
 
     async def _vehicle_status(self) -> None:
         """Armed, mode, battery and link state at 2 Hz, for the watchdogs and the log."""

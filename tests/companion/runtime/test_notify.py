@@ -8,6 +8,7 @@ passed to the child as ``$NOTIFY_SOCKET`` (a path, and the abstract-namespace
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import os
 import socket
@@ -110,7 +111,9 @@ def test_a_vanished_manager_never_raises(tmp_path: Path) -> None:
 
 
 async def test_watchdog_task_returns_when_the_watchdog_is_off() -> None:
-    await watchdog_task(Notifier.from_environment({"NOTIFY_SOCKET": "/run/x"}))
+    # Without WATCHDOG_USEC it must return at once, not ping for ever.
+    notifier = Notifier.from_environment({"NOTIFY_SOCKET": "/run/x"})
+    assert await asyncio.wait_for(watchdog_task(notifier), timeout=1.0) is None
 
 
 # ------------------------------------------------------------------ a real process
