@@ -7,6 +7,10 @@ bash scripts/setup.sh --gcs
 .venv/bin/ruff format --check .
 .venv/bin/mypy
 .venv/bin/lint-imports
+if command -v systemd-analyze >/dev/null; then
+    # The service unit's exposure (tests/systemd asserts <= 2.5); printed for the record.
+    systemd-analyze security --offline=yes systemd/companion.service | tail -n 1
+fi
 set +e
 .venv/bin/python -m pytest "$@"
 rc=$?
