@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import os
 import signal
 import socket
 import sys
@@ -283,10 +282,6 @@ async def run_demo(
         flight_log,
         tuple(mavlink_relay.setpoints),
     )
-
-
-def default_out_dir() -> Path:
-    return Path(os.environ.get("COMPANION_DEMO_OUT", "runs/demo"))
 
 
 __all__ = ["DEFAULT_MISSION", "DemoResult", "run_demo", "truth_distances"]

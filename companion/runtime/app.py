@@ -896,4 +896,4 @@ def validate_inputs(options: RunOptions) -> None:
         raise ConfigError("--world", f"{options.world}: not a site-map folder (no world.yaml)")
 
 
-__all__ = ["CompanionError", "RunOptions", "RunResult", "run", "validate_inputs"]
+__all__ = ["Application", "RunOptions", "RunResult", "run", "validate_inputs"]
