@@ -153,23 +153,6 @@ class MjpegCamera(_NewestFrame):
             with contextlib.suppress(OSError):
                 await self._writer.wait_closed()
 
-    @property
-    def ended(self) -> bool:
-        """True once the stream has ended (the server closed it or sent garbage)."""
-        return self._failure is not None
-
-    async def next_frame(self) -> Frame:
-        """The newest frame not returned before; LinkError if none comes in time."""
-        try:
-            async with asyncio.timeout(self.frame_timeout_s):
-                await self._fresh.wait()
-        except TimeoutError:
-            reason = f"stream ended: {self._failure!r}" if self._failure else "no frame in time"
-            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
-        self._fresh.clear()
-        assert self._latest is not None
-        return self._latest
-
     async def _read(self, reader: asyncio.StreamReader, boundary: bytes) -> None:
         try:
             while True:

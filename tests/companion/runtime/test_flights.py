@@ -14,6 +14,7 @@ import itertools
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -203,38 +204,53 @@ async def test_a_dead_camera_means_zero_velocity_then_the_end_action(tmp_path: P
     assert ended[0].time_s - frames[-1] >= config.failsafe.camera_end_after_s - 0.5
 
 
+class Stall:
+    """Replace ``app_module.<name>`` by a wrapper that blocks once ``moved(args)`` holds,
+    and notes when the real step last returned before that (the last good output)."""
+
+    def __init__(
+        self, monkeypatch: pytest.MonkeyPatch, name: str, moved: Callable[[tuple[Any, ...]], bool]
+    ) -> None:
+        real_step = getattr(app_module, name)
+        self.started = threading.Event()
+        self.release = threading.Event()
+        self.last_return: list[float] = []
+
+        def stalling_step(*args: Any, **kw: Any) -> object:
+            if moved(args):
+                self.started.set()
+                self.release.wait(30.0)
+            out = real_step(*args, **kw)
+            if not self.started.is_set():
+                self.last_return.append(time.monotonic())
+            return out
+
+        monkeypatch.setattr(app_module, name, stalling_step)
+
+
+def first_zero_after_moving(result: DemoResult, t_last: float) -> float:
+    """Seconds from ``t_last`` to the first zero horizontal setpoint at the vehicle,
+    after checking the vehicle was being flown before it."""
+    before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_last][-20:]
+    assert any(s.horizontal_m_s > 0.5 for s in before), "it was not flying"
+    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
+    return next(s.time_s for s in after if s.horizontal_m_s < 1e-3) - t_last
+
+
 async def test_a_stalled_planner_means_zero_velocity_within_the_ttl(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real_step = app_module.planner_step
-    stall = threading.Event()
-    release = threading.Event()
-    last_return: list[float] = []
-    calls = [0]
-
-    def stalling_step(*args: Any, **kw: Any) -> object:
-        calls[0] += 1
-        if args[1].vehicle.north_m > 15.0:  # the planner's input: well into the transit
-            stall.set()
-            release.wait(30.0)
-        out = real_step(*args, **kw)  # type: ignore[arg-type]
-        if not stall.is_set():
-            last_return.append(time.monotonic())
-        return out
-
-    monkeypatch.setattr(app_module, "planner_step", stalling_step)
+    # The planner's input north of 15 m: well into the transit.
+    stall = Stall(monkeypatch, "planner_step", lambda args: args[1].vehicle.north_m > 15.0)
     config = fast_config()
     try:
         result = await fly(tmp_path, "px4", crossing(), config)
     finally:
-        release.set()
-    assert stall.is_set(), "the planner never stalled"
-    t_last = last_return[-1]
-    before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_last][-20:]
-    assert any(s.horizontal_m_s > 0.5 for s in before), "it was not flying"
-    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
-    first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
-    assert first_zero - t_last < config.failsafe.command_ttl_s + 0.1
+        stall.release.set()
+    assert stall.started.is_set(), "the planner never stalled"
+    assert first_zero_after_moving(result, stall.last_return[-1]) < (
+        config.failsafe.command_ttl_s + 0.1
+    )
     assert result.run.mission_state == "aborted"
     assert any("planner stalled" in e for e in result.run.events)
 
@@ -300,35 +316,17 @@ async def test_low_battery_returns_to_launch(tmp_path: Path) -> None:
 async def test_a_stuck_perception_worker_means_zero_velocity_then_hold(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real_step = app_module._perception_step
-    stall = threading.Event()
-    release = threading.Event()
-    last_return: list[float] = []
-    calls = [0]
-
-    def stalling_step(*args: Any, **kw: Any) -> object:
-        calls[0] += 1
-        if args[2].north_m > 15.0:  # the frame's pose: well into the transit
-            stall.set()
-            release.wait(30.0)
-        out = real_step(*args, **kw)  # type: ignore[arg-type]
-        if not stall.is_set():
-            last_return.append(time.monotonic())
-        return out
-
-    monkeypatch.setattr(app_module, "_perception_step", stalling_step)
+    # The frame's pose north of 15 m: well into the transit.
+    stall = Stall(monkeypatch, "_perception_step", lambda args: args[2].north_m > 15.0)
     config = fast_config()
     try:
         result = await fly(tmp_path, "px4", crossing(), config)
     finally:
-        release.set()
-    assert stall.is_set(), "perception never stalled"
-    t_last = last_return[-1]
-    before = [s for s in result.setpoints_at_vehicle if s.time_s <= t_last][-20:]
-    assert any(s.horizontal_m_s > 0.5 for s in before), "it was not flying"
-    after = [s for s in result.setpoints_at_vehicle if s.time_s > t_last]
-    first_zero = next(s.time_s for s in after if s.horizontal_m_s < 1e-3)
-    assert first_zero - t_last < config.failsafe.camera_zero_after_s + 0.15
+        stall.release.set()
+    assert stall.started.is_set(), "perception never stalled"
+    assert first_zero_after_moving(result, stall.last_return[-1]) < (
+        config.failsafe.camera_zero_after_s + 0.15
+    )
     assert result.run.mission_state == "aborted"
     assert any("perception stalled" in e for e in result.run.events), result.run.events
     assert truth_track(result)[-1][3] == "AUTO.LOITER"
