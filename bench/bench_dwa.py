@@ -6,7 +6,9 @@ default worlds (or a synthetic map when no world is available), in this
 process, one after the other: once with progress as distance to the goal
 (semantic-dwa) and once along the global planner's cost-to-go field
 (hierarchical). Prints medians, the ratio and whether both chose the same
-sample. Target: a vectorised cycle within 2 ms.
+sample. Target: a vectorised cycle within 2 ms. A last row per map times the
+vectorised cycle with the lookahead that semantic-dwa flies without a field
+(``DwaConfig.lookahead_m``; the reference has none, so no comparison).
 
     .venv/bin/python bench/bench_dwa.py [--repeats 30]
 """
@@ -17,6 +19,7 @@ import argparse
 import math
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +79,10 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=30)
     args = parser.parse_args()
-    cfg = DwaConfig(samples=1000, horizon_steps=30)
+    # The loop reference has no lookahead: compared without it, then the lookahead
+    # (semantic-dwa's default without a field) timed on its own row.
+    look = DwaConfig(samples=1000, horizon_steps=30)
+    cfg = replace(look, lookahead_m=0.0)
     header = "| map | progress | samples x steps | vectorised ms | loop ms | ratio | same choice |"
     print(header)
     print("|---|---|---|---|---|---|---|")
@@ -108,6 +114,17 @@ def main() -> None:
                 f"| {name} | {label} | {len(v)} x {cfg.horizon_steps} | {f:.2f} | {s:.1f} "
                 f"| {s / f:.0f}x | {best == decision.chosen_index} |"
             )
+        times = []
+        plan(state, pmap, target, look)
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            plan(state, pmap, target, look)
+            times.append(time.perf_counter() - t0)
+        ms = statistics.median(times) * 1e3
+        print(
+            f"| {name} | distance + {look.lookahead_m:.0f} m lookahead | {len(v)} x "
+            f"{cfg.horizon_steps} | {ms:.2f} | | | |"
+        )
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ For each seed N (0..--worlds-1): ``sitl_mock.worldgen.generate("random", N, size
 side of 120, 140 or 160 m by the seed, and one start/goal pair drawn from
 ``numpy.random.default_rng(N)``: start in the south-west quarter, goal in the
 north-east quarter, neither inside an obstacle. Flies dwa, semantic-dwa and
-hierarchical (``companion plan``'s defaults, cost profile ``default``) and the
+hierarchical (``companion plan``'s defaults, cost profile ``default``), semantic-dwa
+alone (``--local-recovery``: no global path) and the
 lower bound, and prints per world and the means:
 unreliable metres, flight over the straight line, and the avoided share
 (dwa - planner) / (dwa - bound); worlds where dwa is already at the bound
@@ -23,10 +24,14 @@ import time
 import numpy as np
 import numpy.typing as npt
 
+from companion.planning.planner import PlannerConfig, RecoveryConfig
 from simtools.offline import evaluate, prepare_site
 from sitl_mock.worldgen import generate
 
-KINDS = ("semantic-dwa", "hierarchical")
+KINDS = ("semantic-dwa", "semantic-dwa-alone", "hierarchical")
+"""semantic-dwa recovers along a global path; semantic-dwa-alone is the same kind with
+``RecoveryConfig(global_path=False)``: no global search anywhere (``--local-recovery``)."""
+LOCAL = PlannerConfig(recovery=RecoveryConfig(global_path=False))
 
 
 def pair(
@@ -51,9 +56,10 @@ def main() -> None:
     args = parser.parse_args()
     print(
         "| seed | preset | size m | start | goal | bound U m | dwa U m "
-        "| semantic-dwa U m (F/straight) | hierarchical U m (F/straight) | avoided s-dwa / hier |"
+        "| semantic-dwa U m (F/straight) | semantic-dwa alone U m (F/straight) "
+        "| hierarchical U m (F/straight) | avoided s-dwa / alone / hier |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     shares: dict[str, list[float]] = {k: [] for k in KINDS}
     ratio: dict[str, list[float]] = {k: [] for k in ("dwa", *KINDS)}
     unrel: dict[str, list[float]] = {k: [] for k in ("bound", "dwa", *KINDS)}
@@ -68,7 +74,10 @@ def main() -> None:
         reports = {}
         dwa = None
         for kind in KINDS:
-            r = evaluate(site, start, goal, kind, max_time_s=300.0, dwa=dwa)
+            if kind == "semantic-dwa-alone":
+                r = evaluate(site, start, goal, "semantic-dwa", 300.0, dwa=dwa, config=LOCAL)
+            else:
+                r = evaluate(site, start, goal, kind, max_time_s=300.0, dwa=dwa)
             dwa, reports[kind] = r.dwa, r
         r0 = reports[KINDS[0]]
         unrel["bound"].append(r0.bound.unreliable_m)

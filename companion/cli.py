@@ -43,18 +43,33 @@ def _link_check_command(args: argparse.Namespace) -> int:
 
 
 async def _run_mission(args: argparse.Namespace) -> int:
+    import dataclasses
+    import os
     import signal
 
     from companion.runtime.app import RunOptions, run, validate_inputs
     from companion.runtime.config import AppConfig
     from mission.model import MissionError, load_mission
 
-    try:
-        mission = load_mission(args.mission)
-    except MissionError as exc:
-        print(f"companion: mission {args.mission}: {exc}", file=sys.stderr)
-        return 2
     config = AppConfig.load(args.config) if args.config else AppConfig()
+    # The broker from the command line; credentials only from the config or the
+    # environment (a password on a command line is visible to every user).
+    mqtt = dataclasses.replace(
+        config.mqtt,
+        broker_url=args.broker or config.mqtt.broker_url,
+        vehicle_id=args.vehicle_id or config.mqtt.vehicle_id,
+    ).with_environment(os.environ)
+    config = dataclasses.replace(config, mqtt=mqtt)
+    if args.mission is None and mqtt.broker_url is None:
+        print("companion: --mission is required without --broker", file=sys.stderr)
+        return 2
+    mission = None
+    if args.mission is not None:
+        try:
+            mission = load_mission(args.mission)
+        except MissionError as exc:
+            print(f"companion: mission {args.mission}: {exc}", file=sys.stderr)
+            return 2
     options = RunOptions(args.connect, args.camera, mission, config, args.world, args.log)
     validate_inputs(options)
     loop = asyncio.get_running_loop()
@@ -72,6 +87,8 @@ async def _run_mission(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     print(result.line(), flush=True)
+    if mqtt.broker_url is not None and shutdown.done():
+        return 0  # a service stopped by SIGTERM/SIGINT: a clean stop, whatever it flew
     # 4: the mission ended early (a failsafe acted); a service must not restart and
     # fly it again from preflight (RestartPreventExitStatus in systemd/).
     return 0 if result.mission_state == "done" else EXIT_ABORTED
@@ -100,7 +117,19 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="what OpenCV opens (device index, file, RTSP) or an MJPEG URL",
     )
-    run.add_argument("--mission", type=Path, required=True, help="mission YAML")
+    run.add_argument(
+        "--mission",
+        type=Path,
+        default=None,
+        help="mission YAML (required without --broker; with it, flown first)",
+    )
+    run.add_argument(
+        "--broker",
+        default=None,
+        help="mqtt://HOST[:PORT] or mqtts://HOST[:PORT]: missions and telemetry over MQTT "
+        "(credentials: config mqtt.username/password or COMPANION_MQTT_USERNAME/_PASSWORD)",
+    )
+    run.add_argument("--vehicle-id", default=None, help="the <id> of companion/<id>/... topics")
     run.add_argument("--config", type=Path, default=None, help="application settings YAML")
     run.add_argument("--world", type=Path, default=None, help="site map used as the prior")
     run.add_argument("--log", type=Path, default=None, help="flight log (MCAP)")

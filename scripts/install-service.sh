@@ -76,10 +76,13 @@ install_example() {
     fi
 }
 install_example "$here/systemd/config.yaml" "$conf_dir/config.yaml" 0644
-install_example "$here/systemd/companion.env" "$conf_dir/companion.env" 0640
+# The env file may hold the broker password: root's only (systemd reads it as root
+# before dropping privileges). config.yaml, mission.yaml and a CA file must stay
+# readable by the service's transient user (DynamicUser): 0644, no secrets.
+install_example "$here/systemd/companion.env" "$conf_dir/companion.env" 0600
 if [ ! -e "$conf_dir/mission.yaml" ]; then
     echo "note: no $conf_dir/mission.yaml yet: put the site's mission there" \
-         "(or set COMPANION_MISSION in companion.env)"
+         "(0644; or run missions over MQTT: README \"Running as a service\")"
 fi
 
 if [ -n "$destdir" ]; then

@@ -9,6 +9,32 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 TORCH_VERSION=${TORCH_VERSION:-2.13.0}
 
+# The MQTT broker (mosquitto >= 2.0): the tests and the demo start their own on
+# free ports (simtools/broker.py), so the system's mosquitto service is never
+# needed. Installed with apt where it is missing; elsewhere, install it yourself.
+if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
+    if ! command -v apt-get >/dev/null 2>&1; then
+        echo "setup: no apt-get here: install mosquitto and mosquitto-clients (>= 2.0) yourself" >&2
+    else
+        SUDO=()
+        if [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null 2>&1; then
+            # -n: fail rather than wait for a password where nobody can type one (CI).
+            if [ -t 0 ]; then SUDO=(sudo); else SUDO=(sudo -n); fi
+        fi
+        if [ "$(id -u)" -ne 0 ] && [ ${#SUDO[@]} -eq 0 ]; then
+            echo "setup: not root and no sudo: install mosquitto and mosquitto-clients yourself" >&2
+        else
+            APT=("${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get -q -y)
+            echo "setup: installing mosquitto and mosquitto-clients with apt"
+            if ! "${APT[@]}" install mosquitto mosquitto-clients; then
+                # A fresh machine (or container) may have no package lists yet.
+                "${APT[@]}" update
+                "${APT[@]}" install mosquitto mosquitto-clients
+            fi
+        fi
+    fi
+fi
+
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi

@@ -12,7 +12,10 @@ if command -v systemd-analyze >/dev/null; then
     systemd-analyze security --offline=yes systemd/companion.service | tail -n 1
 fi
 set +e
-.venv/bin/python -m pytest "$@"
+# Two workers: most integration tests wait on real-time mock vehicles rather than
+# compute. The whole-pipeline flights share one xdist group (tests/conftest.py), so
+# that no two of them compete for the cores and their setpoint deadlines.
+.venv/bin/python -m pytest -n "${PYTEST_WORKERS:-2}" --dist loadgroup --durations=15 "$@"
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then

@@ -48,6 +48,12 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     demo.add_argument(
         "--prior", action="store_true", help="give the companion the site map as its prior"
     )
+    demo.add_argument(
+        "--broker",
+        default=None,
+        metavar="URL",
+        help="MQTT broker (mqtt://HOST:PORT, mqtts://...); default: start a local mosquitto",
+    )
     demo.set_defaults(handler=_demo)
 
     plan = sub.add_parser("plan", help="fly a planner over a site map (no camera, no sockets)")
@@ -105,6 +111,7 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     egate.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "gate.json")
     egate.add_argument("--world", type=Path, action="append", default=None)
     egate.set_defaults(handler=_eval_gate)
+    _add_eval_commands(groups["eval"])
 
 
 def _plan(args: argparse.Namespace) -> int:
@@ -156,12 +163,19 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from simtools.demo import DEFAULT_MISSION, run_demo
+    from simtools.demo import DEFAULT_MISSION, run_mqtt_demo
 
-    result = asyncio.run(
-        run_demo(args.mission or DEFAULT_MISSION, args.flavour, args.out, prior=args.prior)
+    result, operator = asyncio.run(
+        run_mqtt_demo(
+            args.mission or DEFAULT_MISSION,
+            args.flavour,
+            args.out,
+            broker_url=args.broker,
+            prior=args.prior,
+        )
     )
     print(f"wrote {result.flight_log}, {result.truth_log} and the report in {args.out}")
+    print(operator.line())
     print(result.run.line())
     print(result.line(), flush=True)
     return 0 if result.reached else 1
@@ -180,20 +194,96 @@ def _train_gate(args: argparse.Namespace) -> int:
 
 def _eval_gate(args: argparse.Namespace) -> int:
     from companion.perception.gate import GateWeights
+    from simtools.evaluation.run import gate_data_config
     from simtools.gate_train import GateDataConfig, evaluate, gate_latency_ms
 
     weights = GateWeights.load(args.weights)
     worlds = args.world or default_worlds()
     raw = json.loads(args.weights.read_text()).get("meta", {}).get("data_config", {})
-    data = GateDataConfig(
-        flights_per_world=int(raw.get("flights_per_world", 48)),
-        frames_per_flight=int(raw.get("frames_per_flight", 40)),
-        seed=int(raw.get("seed", 0)),
-    )
+    # Every saved field, so that the held-out flights are the ones it was scored on
+    # (weights saved without a data configuration: the defaults of `train gate`).
+    data = gate_data_config(raw) if raw else GateDataConfig()
     result = evaluate(weights, worlds, data)
     print(
         f"{result.frames} held-out frames (yes share {result.yes_share:.2f}): "
         f"TNR={result.true_negative_rate:.3f} latency_ms={gate_latency_ms(weights):.4f}"
     )
     print(f"accuracy={result.accuracy:.3f} TPR={result.true_positive_rate:.3f}")
+    return 0
+
+
+def _add_eval_commands(group: Any) -> None:
+    """``eval flights`` and ``eval all`` (:mod:`simtools.evaluation`)."""
+    flights = group.add_parser(
+        "flights", help="lockstep flights with perception in the loop; CSV, tables, figures"
+    )
+    flights.add_argument("--worlds", nargs="*", default=["baxall", "singapore"])
+    flights.add_argument("--random", type=int, default=0, metavar="N", help="random worlds")
+    flights.add_argument("--random-size-m", type=float, default=80.0)
+    flights.add_argument(
+        "--planners",
+        nargs="+",
+        default=["dwa", "semantic-dwa", "hierarchical"],
+        choices=["dwa", "semantic-dwa", "hierarchical"],
+    )
+    flights.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1")
+    flights.add_argument("--segmentation", choices=["learned", "oracle"], default="learned")
+    flights.add_argument(
+        "--gate", choices=["learned", "always", "every-k", "overlap"], default="learned"
+    )
+    flights.add_argument("--every-k", type=int, default=25, help="for --gate every-k")
+    flights.add_argument(
+        "--moved-share", type=float, default=0.5, help="for --gate overlap: footprint share"
+    )
+    flights.add_argument(
+        "--prior",
+        choices=["site", "none"],
+        default="site",
+        help="site: the world's TRUE labels seeded into the map; none: keyframes only",
+    )
+    flights.add_argument("--max-time-s", type=float, default=300.0)
+    flights.add_argument("--out", type=Path, required=True)
+    flights.set_defaults(handler=_eval_flights)
+
+    every = group.add_parser("all", help="every evaluation table: docs/results.md")
+    every.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    every.add_argument("--runs", type=Path, default=Path("docs/results"), help="CSVs and figures")
+    every.add_argument("--seeds", type=int, default=2)
+    every.add_argument("--random", type=int, default=30)
+    every.add_argument("--random-size-m", type=float, default=80.0)
+    every.set_defaults(handler=_eval_all)
+
+
+def _eval_flights(args: argparse.Namespace) -> int:
+    from simtools.evaluation.lockstep import GatePolicy
+    from simtools.evaluation.run import FlightsOptions, run_flights
+
+    options = FlightsOptions(
+        worlds=tuple(args.worlds),
+        random=args.random,
+        random_size_m=args.random_size_m,
+        planners=tuple(args.planners),
+        seeds=args.seeds,
+        segmentation=args.segmentation,
+        gate=GatePolicy(args.gate, args.every_k, args.moved_share),
+        prior=args.prior,
+        max_time_s=args.max_time_s,
+    )
+    rows = run_flights(options, args.out)
+    reached = sum(r.result.reached for r in rows)
+    reached_true = sum(r.result.reached_true for r in rows)
+    print(f"wrote {args.out / 'flights.csv'}, flights.md, timings.csv and the figures")
+    # reached: the planner's verdict on its estimate; reached_true: judged on the truth.
+    print(
+        f"flights={len(rows)} reached={reached}/{len(rows)} reached_true={reached_true}/{len(rows)}"
+    )
+    return 0
+
+
+def _eval_all(args: argparse.Namespace) -> int:
+    from simtools.evaluation.run import AllOptions, run_all
+
+    command = "companion " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    options = AllOptions(seeds=args.seeds, random=args.random, random_size_m=args.random_size_m)
+    run_all(options, args.out, args.runs, command)
     return 0

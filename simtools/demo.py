@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import logging
+import shutil
 import signal
 import socket
 import sys
+import tempfile
 import time
 from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass, replace
@@ -28,8 +31,9 @@ import numpy as np
 
 from companion.core.sitemap import World, load_world
 from companion.runtime.app import RunOptions, RunResult, run
-from companion.runtime.config import WEIGHTS_DIR, AppConfig
+from companion.runtime.config import WEIGHTS_DIR, AppConfig, MqttConfig
 from mission.model import Mission, load_mission
+from simtools.broker import Mosquitto, child_environment
 from simtools.relays import RelayedSetpoint, TcpRelay, UdpRelay
 
 log = logging.getLogger(__name__)
@@ -42,7 +46,8 @@ DEFAULT_WORLD_HOME_NE_M = (10.0, 10.0)
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What the demo flew. Distances in metres."""
+    """What the demo flew. Distances in metres. ``broker_url``: the MQTT broker of
+    the flight (the one given, or the local one the demo started)."""
 
     run: RunResult
     reached: bool
@@ -51,6 +56,7 @@ class DemoResult:
     truth_log: Path
     flight_log: Path
     setpoints_at_vehicle: tuple[RelayedSetpoint, ...] = ()
+    broker_url: str | None = None
 
     def line(self) -> str:
         return (
@@ -124,7 +130,11 @@ async def mock_process(
     mock_log = truth_log.with_name("mock.log")
     with mock_log.open("wb") as stderr:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, *cmd, stdout=asyncio.subprocess.DEVNULL, stderr=stderr
+            sys.executable,
+            *cmd,
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=stderr,
+            env=child_environment(),  # only the companion talks to systemd
         )
         try:
             await _wait_for_port(camera_port, proc, mock_log, 20.0)
@@ -163,6 +173,22 @@ async def _wait_for_port(
     raise RuntimeError(f"sitl-mock camera port {port} not open within {timeout_s} s")
 
 
+@contextlib.asynccontextmanager
+async def demo_broker(broker_url: str | None) -> AsyncIterator[tuple[str, Mosquitto | None]]:
+    """(URL, broker) of the MQTT broker the demo's companion talks to: ``broker_url``
+    as given (broker None), or a plain local mosquitto on a free port, its files in a
+    temporary folder removed afterwards (see :mod:`simtools.broker`)."""
+    if broker_url is not None:
+        yield broker_url, None
+        return
+    workdir = Path(await asyncio.to_thread(tempfile.mkdtemp, prefix="companion-demo-broker-"))
+    try:
+        async with Mosquitto(workdir) as broker:
+            yield broker.url, broker
+    finally:
+        await asyncio.to_thread(shutil.rmtree, workdir, True)
+
+
 def demo_config() -> AppConfig:
     """The shipped network trained on renders of the default worlds (the mock's camera)."""
     return replace(AppConfig(), segmentation_weights=WEIGHTS_DIR / "canh-sim.onnx")
@@ -175,6 +201,9 @@ class FlightHandles:
     truth_log: Path
     mavlink: UdpRelay
     camera: TcpRelay
+    broker_url: str | None = None
+    # The broker the demo started (kill() / start() it mid-flight); None when given one.
+    broker: Mosquitto | None = None
 
     def truth_rows(self) -> list[dict[str, str]]:
         """The truth log so far (the mock flushes every row)."""
@@ -210,7 +239,8 @@ async def run_demo(
 
     MAVLink and the camera pass through relays (:mod:`simtools.relays`), so that
     ``during`` (a coroutine run beside the flight) can cut the link or kill the
-    camera; the relays also see the setpoints as they reach the vehicle.
+    camera; the relays also see the setpoints as they reach the vehicle. One
+    mission, no broker (:func:`run_mqtt_demo` flies it through a service instead).
     """
     mission = mission or load_mission(mission_path)
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
@@ -284,4 +314,230 @@ async def run_demo(
     )
 
 
-__all__ = ["DEFAULT_MISSION", "DemoResult", "run_demo", "truth_distances"]
+@dataclass(frozen=True)
+class ServiceResult:
+    """What ``companion run`` did as a service: the last mission's result, the logs,
+    and every setpoint as it reached the vehicle (local monotonic seconds)."""
+
+    run: RunResult
+    truth_log: Path
+    flight_log: Path
+    setpoints_at_vehicle: tuple[RelayedSetpoint, ...]
+
+
+async def run_service(
+    flavour: str,
+    out_dir: Path,
+    mqtt: MqttConfig,
+    operator: During,
+    config: AppConfig | None = None,
+    world: Path = DEFAULT_WORLD,
+    world_home_ne_m: tuple[float, float] = DEFAULT_WORLD_HOME_NE_M,
+    mock_args: tuple[str, ...] = (),
+    prior: bool = False,
+) -> ServiceResult:
+    """``companion run`` without a mission file against the mock: missions come over
+    MQTT (``mqtt``: the broker and vehicle id). ``operator`` runs beside it (upload,
+    start, watch, break the broker); when it returns the service is shut down as
+    SIGTERM would (the mission, if one flies, leaves through its failsafe path).
+    """
+    await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
+    truth_log = out_dir / "truth.csv"
+    flight_log = out_dir / "flight.mcap"
+    vehicle_port, companion_port = free_port(), free_port()
+    camera_port = free_port(socket.SOCK_STREAM)
+    base = config or demo_config()
+    cam = base.camera
+    mock_extra = (
+        "--estimator-ready-s",
+        "2",
+        "--camera-size",
+        f"{cam.width_px}x{cam.height_px}",
+        "--camera-hfov-deg",
+        f"{cam.hfov_deg}",
+        "--camera-pitch-deg",
+        f"{cam.mount_pitch_deg}",
+        *mock_args,
+    )
+    loop = asyncio.get_running_loop()
+    with UdpRelay(vehicle_port, companion_port) as mavlink_relay:
+        async with mock_process(
+            flavour, vehicle_port, camera_port, truth_log, world, world_home_ne_m, mock_extra
+        ):
+            with TcpRelay(camera_port) as camera_relay:
+                options = RunOptions(
+                    f"udpin://127.0.0.1:{companion_port}",
+                    f"http://127.0.0.1:{camera_relay.port}/stream.mjpg",
+                    None,
+                    replace(base, mqtt=mqtt),
+                    world if prior else None,
+                    flight_log,
+                )
+                shutdown: asyncio.Future[None] = loop.create_future()
+                handles = FlightHandles(truth_log, mavlink_relay, camera_relay)
+
+                async def operate() -> None:
+                    try:
+                        await operator(handles)
+                    finally:
+                        if not shutdown.done():
+                            shutdown.set_result(None)
+
+                async with asyncio.TaskGroup() as tg:
+                    service = tg.create_task(run(options, shutdown), name="companion")
+                    tg.create_task(operate(), name="operator")
+                result = service.result()
+                await asyncio.sleep(1.0)  # the truth log records what the vehicle did next
+    return ServiceResult(result, truth_log, flight_log, tuple(mavlink_relay.setpoints))
+
+
+@dataclass(frozen=True)
+class OperatorLog:
+    """What the demo's operator saw over MQTT. Times local monotonic seconds."""
+
+    ack: dict[str, Any]
+    start_ack: dict[str, Any]
+    telemetry_times_s: tuple[float, ...]
+    transitions: tuple[str, ...]
+
+    def line(self) -> str:
+        t = self.telemetry_times_s
+        span_s = t[-1] - t[0] if len(t) > 1 else 0.0
+        rate_hz = (len(t) - 1) / span_s if span_s > 0 else 0.0
+        gap_s = max((b - a for a, b in itertools.pairwise(t)), default=0.0)
+        return (
+            f"mqtt: upload accepted={str(self.ack.get('accepted')).lower()} "
+            f"start accepted={str(self.start_ack.get('accepted')).lower()} "
+            f"telemetry={len(t)} msgs {rate_hz:.1f} Hz max_gap_s={gap_s:.2f}"
+        )
+
+
+TERMINAL_STATES = ("done", "aborted")
+
+
+async def operate_mission(
+    broker_url: str, vehicle_id: str, payload: bytes, timeout_s: float = 600.0
+) -> OperatorLog:
+    """The operator's side of one mission, as ``mission upload --start`` and
+    ``mission watch`` do it: upload (response topic + correlation data), start, then
+    follow telemetry and events until the mission ends (``done`` or ``aborted``).
+
+    Raises:
+        CompanionError: the upload or the start was refused (the ack's errors).
+        TimeoutError: the mission did not end within ``timeout_s``.
+    """
+    import json
+
+    import aiomqtt
+
+    from companion.errors import CompanionError
+    from companion.mqtt.bridge import client_options
+    from companion.mqtt.messages import Topics
+    from mission.model import parse_mission_payload
+    from mission.operator import request
+
+    topics = Topics(vehicle_id)
+    mission = parse_mission_payload(payload)
+    config = MqttConfig(broker_url=broker_url, vehicle_id=vehicle_id)
+    telemetry: list[float] = []
+    transitions: list[str] = []
+    async with aiomqtt.Client(
+        identifier=f"demo-operator-{vehicle_id}",
+        **client_options(config),  # type: ignore[arg-type]
+    ) as client:
+        # Wait for the companion's retained status: it is up and subscribed.
+        await client.subscribe(topics.status, qos=1)
+        async with asyncio.timeout(120.0):
+            async for message in client.messages:
+                if json.loads(message.payload).get("state") in ("idle", "loaded"):
+                    break
+        ack = await request(client, topics.upload, payload, 10.0)
+        if not ack.get("accepted"):
+            raise CompanionError(f"upload refused: {ack.get('errors')}")
+        await client.subscribe(topics.telemetry, qos=0)
+        await client.subscribe(topics.events, qos=1)
+        body = json.dumps({"command": "start", "mission_id": str(mission.mission_id)}).encode()
+        start_ack = await request(client, topics.command, body, 10.0)
+        if not start_ack.get("accepted"):
+            raise CompanionError(f"start refused: {start_ack.get('reason')}")
+        async with asyncio.timeout(timeout_s):
+            async for message in client.messages:
+                topic = str(message.topic)
+                if topic == topics.telemetry:
+                    telemetry.append(time.monotonic())
+                elif topic == topics.events:
+                    event = json.loads(message.payload)
+                    if event.get("kind") == "transition":
+                        to_state = str(event["data"]["to_state"])
+                        transitions.append(to_state)
+                        if to_state in TERMINAL_STATES:
+                            break
+    return OperatorLog(ack, start_ack, tuple(telemetry), tuple(transitions))
+
+
+async def run_mqtt_demo(
+    mission_path: Path,
+    flavour: str,
+    out_dir: Path,
+    broker_url: str | None = None,
+    prior: bool = False,
+    vehicle_id: str = "demo",
+) -> tuple[DemoResult, OperatorLog]:
+    """``companion demo``: the companion as a service (no mission file), the mission
+    uploaded and started over MQTT by an operator client, flown by the whole
+    pipeline against the mock; scored from the mock's truth like :func:`run_demo`.
+    ``broker_url`` None starts a local mosquitto (:func:`demo_broker`)."""
+    payload = await asyncio.to_thread(mission_path.read_bytes)
+    mission = load_mission(mission_path)
+    logs: list[OperatorLog] = []
+    async with demo_broker(broker_url) as (mqtt_url, _broker):
+        print(
+            f"mock {flavour} vehicle over {DEFAULT_WORLD.name}; companion serving "
+            f"vehicle {vehicle_id!r} on {mqtt_url}; operator uploading {mission.name} "
+            f"({mission.planner})",
+            flush=True,
+        )
+
+        async def operator(_handles: FlightHandles) -> None:
+            logs.append(await operate_mission(mqtt_url, vehicle_id, payload))
+
+        service = await run_service(
+            flavour,
+            out_dir,
+            MqttConfig(broker_url=mqtt_url, vehicle_id=vehicle_id),
+            operator,
+            prior=prior,
+        )
+    site = load_world(DEFAULT_WORLD)
+    flight_m, unreliable_m = truth_distances(service.truth_log, site, DEFAULT_WORLD_HOME_NE_M)
+    from companion.report import write_report
+    from companion.runtime.flightlog import read_log
+
+    records = list(read_log(service.flight_log))
+    write_report(
+        records, out_dir, site, DEFAULT_WORLD_HOME_NE_M, title=f"companion demo: {mission.name}"
+    )
+    result = DemoResult(
+        service.run,
+        service.run.reached,
+        flight_m,
+        unreliable_m,
+        service.truth_log,
+        service.flight_log,
+        service.setpoints_at_vehicle,
+        mqtt_url,
+    )
+    return result, logs[0]
+
+
+__all__ = [
+    "DEFAULT_MISSION",
+    "DemoResult",
+    "OperatorLog",
+    "ServiceResult",
+    "operate_mission",
+    "run_demo",
+    "run_mqtt_demo",
+    "run_service",
+    "truth_distances",
+]

@@ -24,7 +24,7 @@ from companion.planning.costmap import (
 from companion.planning.costs import CostProfile, get_profile
 from companion.planning.dwa import DwaConfig
 from companion.planning.planner import PlannerConfig, RecoveryConfig
-from mission.model import Mission, PointNE
+from mission.model import Mission, Point
 from simtools.simulate import Flight, fly
 
 BoolGrid = npt.NDArray[np.bool_]
@@ -97,7 +97,7 @@ def mission_obstacles(world: World, mission: Mission, home_ne_m: tuple[float, fl
     its geofence and inside its no-fly polygons. Mission positions are metres from
     home; ``home_ne_m`` is home in world metres."""
 
-    def world_frame(poly: tuple[PointNE, ...]) -> list[tuple[float, float]]:
+    def world_frame(poly: tuple[Point, ...]) -> list[tuple[float, float]]:
         return [(p.north_m + home_ne_m[0], p.east_m + home_ne_m[1]) for p in poly]
 
     fence = None if mission.geofence is None else world_frame(mission.geofence.polygon)

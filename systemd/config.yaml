@@ -24,7 +24,9 @@ failsafe:                     # every time in seconds
   camera_zero_after_s: 1.0    # no camera frame -> zero velocity
   camera_end_after_s: 10.0    # no camera frame -> the mission's end action
   link_wait_s: 30.0           # MAVLink lost: wait this long for it to return
-  low_battery_pct: 20.0       # at or below: return to launch
+  link_lost_action: hold      # once it is back: hold (mission aborted), rtl or land
+  low_battery_pct: 20.0       # at or below: low_battery_action
+  low_battery_action: rtl     # rtl (return to launch) or land (where it is)
   no_admissible_hold_s: 5.0   # no admissible trajectory -> hold and report
 
 camera:                       # intrinsics and mount of the camera
@@ -32,3 +34,17 @@ camera:                       # intrinsics and mount of the camera
   height_px: 480
   hfov_deg: 70.0
   mount_pitch_deg: 0.0        # forward tilt from nadir (0 = straight down)
+
+mqtt:                         # missions and telemetry over MQTT (README "Missions over MQTT")
+  broker_url: null            # mqtt://HOST:PORT or mqtts://HOST:PORT (TLS); null: no MQTT
+  vehicle_id: null            # the <id> of the companion/<id>/... topics (required with a broker)
+  # username / password: never here (this file is world-readable: the service's
+  # transient user must read it): COMPANION_MQTT_USERNAME / COMPANION_MQTT_PASSWORD
+  # in companion.env (root's, 0600).
+  ca_file: null               # CA certificate of the broker (mqtts), a path the service can
+                              # read (e.g. /etc/companion/ca.crt, 0644); null: the system's store
+  telemetry_rate_hz: 4.0      # telemetry messages per second (>= 2)
+  keepalive_s: 10             # the broker publishes the last will (offline) after 1.5x this
+  publish_queue: 256          # messages held while the broker is slow or away (oldest dropped)
+  reconnect_min_s: 0.5        # reconnect back-off, doubling up to reconnect_max_s
+  reconnect_max_s: 2.0

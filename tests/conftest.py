@@ -7,6 +7,8 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
+import pytest
+
 T = TypeVar("T")
 
 
@@ -35,3 +37,25 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
             return
         time.sleep(0.02)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+# Flights that run the whole pipeline (segmentation in the loop, real-time setpoint
+# deadlines) and the CPU-bound simulations share one pytest-xdist group, so that
+# under `-n 2` no two of them run at once on this 2-core machine; everything else
+# is spread over the workers.
+_PIPELINE_MODULES = (
+    "tests/simtools/test_demo.py",
+    "tests/companion/runtime/test_flights.py",
+    "tests/companion/mqtt/test_service_flight.py",
+    # CPU-bound (lockstep flights with segmentation, planner sweeps): kept off the
+    # other worker while a pipeline flight holds its deadlines.
+    "tests/simtools/test_eval_flights.py",
+    "tests/simtools/test_offline.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = config.rootpath
+    for item in items:
+        if any(item.path == root / m for m in _PIPELINE_MODULES):
+            item.add_marker(pytest.mark.xdist_group("pipeline"))

@@ -13,7 +13,10 @@ terms are commensurable and the weights are plain factors:
 
 * ``progress`` – change of cost-to-go from here to the rollout's end (negative
   is progress): along the global planner's field when there is one
-  (:class:`companion.planning.global_planner.CostToGo`), else the change of
+  (:class:`companion.planning.global_planner.CostToGo`), else, with a lookahead
+  (``DwaConfig.lookahead_m``, semantic-dwa alone), the change of a to-go measure
+  priced along straight continuations past the rollout's end
+  (:func:`companion.planning.dwa.lookahead_togo`, cost-metres), else the change of
   straight-line distance to the goal (metres);
 * ``exposure`` – the discounted cost met per unit of *time* along the rollout,
   sum_k dt e^{-0.2 t_k} f(x_k, y_k) (cost-seconds), so that hovering over
@@ -72,6 +75,9 @@ class CriticInputs:
         cost: (N, T) map cost 0..1 at each rollout point (off the map: 1).
         clearance_here_m: clearance at the vehicle, metres.
         inflation_m: the map's inflation radius, metres.
+        ahead: without a field and with a lookahead, the lookahead to-go measure
+            (cost-metres) at each rollout's end and here
+            (:func:`companion.planning.dwa.lookahead_togo`); None: plain distance.
     """
 
     state: DwaState
@@ -82,6 +88,7 @@ class CriticInputs:
     cost: F32
     clearance_here_m: float
     inflation_m: float
+    ahead: tuple[Array, float] | None = None
 
 
 Critic = Callable[["Rollouts", CriticInputs, "DwaConfig"], Array]
@@ -94,6 +101,9 @@ def progress(rolls: Rollouts, inp: CriticInputs, cfg: DwaConfig) -> Array:
     if inp.field is not None:
         here = float(inp.field.at(s.north_m, s.east_m))
         return inp.field.at(end[:, 0], end[:, 1]) - here
+    if inp.ahead is not None:
+        togo, togo_here = inp.ahead
+        return togo - togo_here
     g = inp.goal_ne_m
     here = math.hypot(g[0] - s.north_m, g[1] - s.east_m)
     return np.asarray(np.hypot(g[0] - end[:, 0], g[1] - end[:, 1]) - here, dtype=np.float64)

@@ -49,6 +49,15 @@ class DwaConfig:
         clearance_cap_m: clearance beyond this scores as free, metres.
         clearance_slack_m: tolerance of the inflated-zone test, metres.
         top_k: candidates recorded in the decision.
+        lookahead_m: without a field, the progress critic prices straight continuations
+            this long past each rollout's end (toward the goal and along the end
+            heading) over the known map at ``lookahead_k`` per cost-metre, metres; 0
+            measures plain distance (:func:`lookahead_togo`).
+        lookahead_step_m: the continuations' sample spacing, metres.
+        lookahead_k: a continuation metre costs 1 + k cost (the global planner's price;
+            :attr:`PlannerConfig.local` sets it to the global planner's k).
+        lookahead_blocked_cost: the cost a continuation metre in the inflated zone or
+            off the map counts as (above the costliest ground, 1).
     """
 
     max_speed_m_s: float = 4.0
@@ -66,6 +75,10 @@ class DwaConfig:
     clearance_cap_m: float = 10.0
     clearance_slack_m: float = 0.25
     top_k: int = 5
+    lookahead_m: float = 60.0
+    lookahead_step_m: float = 2.0
+    lookahead_k: float = 20.0
+    lookahead_blocked_cost: float = 2.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -75,6 +88,7 @@ class DwaConfig:
             "max_yaw_accel_rad_s2",
             "dt_s",
             "clearance_cap_m",
+            "lookahead_step_m",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -87,7 +101,14 @@ class DwaConfig:
             raise ConfigError("dwa.samples", "must be >= 9")
         if self.objective not in OBJECTIVES:
             raise ConfigError("dwa.objective", f"must be one of {', '.join(OBJECTIVES)}")
-        for name in ("discount_per_s", "goal_exempt_m", "clearance_slack_m"):
+        for name in (
+            "discount_per_s",
+            "goal_exempt_m",
+            "clearance_slack_m",
+            "lookahead_m",
+            "lookahead_k",
+            "lookahead_blocked_cost",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"dwa.{name}", "must be >= 0")
 
@@ -102,7 +123,11 @@ class DwaConfig:
     @property
     def plain(self) -> DwaConfig:
         """The paper's baseline: the same planner without its semantic critic."""
-        return replace(self, weights=replace(self.critic_weights, exposure=0.0, paper_cost=0.0))
+        return replace(
+            self,
+            weights=replace(self.critic_weights, exposure=0.0, paper_cost=0.0),
+            lookahead_m=0.0,
+        )
 
     @property
     def without_exposure(self) -> DwaConfig:
@@ -234,11 +259,22 @@ def gather(
     target_ne_m: tuple[float, float],
     goal_ne_m: tuple[float, float],
     field: CostToGo | None,
+    cfg: DwaConfig | None = None,
 ) -> CriticInputs:
-    """The critics' inputs: clearance and cost at every rollout point in one gather."""
+    """The critics' inputs: clearance and cost at every rollout point in one gather,
+    and (``cfg`` given, no field, a lookahead and a progress critic) the lookahead
+    to-go measure (:func:`lookahead_togo`)."""
     pos = rolls.positions_ne_m
     clearance_m, cost = sample_clearance_cost(pmap, pos[..., 0], pos[..., 1])
     here_clear, _ = sample_clearance_cost(pmap, np.array([state.north_m]), np.array([state.east_m]))
+    ahead = None
+    if (
+        cfg is not None
+        and field is None
+        and cfg.lookahead_m > 0
+        and cfg.critic_weights.progress > 0
+    ):
+        ahead = lookahead_togo(state, rolls, pmap, goal_ne_m, cfg)
     return CriticInputs(
         state,
         target_ne_m,
@@ -248,7 +284,67 @@ def gather(
         cost,
         float(here_clear[0]),
         pmap.inflation_m,
+        ahead,
     )
+
+
+def _floor(price: npt.NDArray[np.float32], cfg: DwaConfig) -> float:
+    """The price of a metre beyond what was sampled: the cheapest ground sampled
+    (1 + k min cost), so that on uniform ground every point ahead ties."""
+    return 1.0 + cfg.lookahead_k * float(price.min()) if price.size else 1.0
+
+
+def lookahead_togo(
+    state: DwaState,
+    rolls: Rollouts,
+    pmap: PlanningMap,
+    goal_ne_m: tuple[float, float],
+    cfg: DwaConfig,
+) -> tuple[Array, float]:
+    """A to-go measure past each rollout's end over the known map, no search.
+
+    From each rollout's end, straight continuations of up to ``lookahead_m``
+    (stopping at the goal): toward the goal and along the rollout's final heading.
+    A continuation costs 1 + k cost per metre flown (cost 0 within ``goal_exempt_m``
+    of the goal; ``lookahead_blocked_cost`` in the inflated zone and off the map)
+    plus the straight-line distance from its end to the goal, priced at the cheapest
+    ground sampled; the measure is the cheaper continuation, in cost-metres. On
+    uniform ground it is proportional to the distance to the goal. It reads only the
+    map along those rays (no search, no path): what it adds to the rollouts is a
+    view past their 3 s, so that the heading continuation of a rollout that turns
+    toward a gap in a band, or across the band where it is narrow, is priced
+    cheaper than the straight line through it. Vectorised: (N + 1) x 2 x
+    ``lookahead_m / lookahead_step_m`` samples in one gather. Returns (per rollout,
+    here), the latter the same measure at the vehicle.
+    """
+    g = np.array(goal_ne_m)
+    here = np.array([[state.north_m, state.east_m]])
+    ends = np.concatenate([rolls.positions_ne_m[:, -1, :], here])
+    to_goal = g - ends
+    dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
+    yaw = np.concatenate([rolls.yaw_rad[:, -1], [state.yaw_rad]])
+    toward = to_goal / np.maximum(dist, 1e-9)[:, None]
+    along = np.column_stack([np.cos(yaw), np.sin(yaw)])
+    u = np.stack([toward, along], axis=1)  # (N + 1, 2 continuations, 2)
+    step = cfg.lookahead_step_m
+    m = max(1, math.ceil(cfg.lookahead_m / step))
+    s = step * (np.arange(m) + 0.5)
+    length = np.minimum(dist, cfg.lookahead_m)[:, None] * np.ones(u.shape[1])  # (N + 1, C)
+    pts = ends[:, None, None, :] + s[None, None, :, None] * u[:, :, None, :]
+    clear, cost = sample_clearance_cost(pmap, pts[..., 0], pts[..., 1])
+    price = np.where(clear < pmap.inflation_m, np.float32(cfg.lookahead_blocked_cost), cost)
+    near = np.hypot(pts[..., 0] - g[0], pts[..., 1] - g[1]) < cfg.goal_exempt_m
+    price = np.where(near, np.float32(0.0), price)
+    inside = s[None, None, :] < length[:, :, None]
+    metres = np.where(inside, step * (1.0 + cfg.lookahead_k * price), 0.0).sum(axis=2)
+    # Scaled to the continuation's exact length: on free ground the measure is the
+    # distance to the goal, whatever the sample spacing.
+    counted = step * np.count_nonzero(inside, axis=2)
+    metres *= length / np.maximum(counted, 1e-9)
+    stop = ends[:, None, :] + length[:, :, None] * u
+    rest = _floor(price, cfg) * np.hypot(g[0] - stop[..., 0], g[1] - stop[..., 1])
+    togo = (metres + rest).min(axis=1)
+    return np.asarray(togo[:-1], dtype=np.float64), float(togo[-1])
 
 
 def score(rolls: Rollouts, inputs: CriticInputs, cfg: DwaConfig) -> Scores:
@@ -332,7 +428,7 @@ def plan(
     window = dynamic_window(state, cfg, cap)
     v, w = sample_controls(window, samples or cfg.samples)
     rolls = rollout(state, v, w, cfg)
-    inputs = gather(state, rolls, pmap, target_ne_m, goal, field)
+    inputs = gather(state, rolls, pmap, target_ne_m, goal, field, cfg)
     return choose(rolls, score(rolls, inputs, cfg), cfg)
 
 

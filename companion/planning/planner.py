@@ -28,9 +28,13 @@ gets a short look only. Recovery levels:
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
      (:attr:`PlannerOutput.stuck` is set while it does).
-With ``RecoveryConfig.global_path`` False, semantic-dwa recovers without a
-global path: level 1 (and 2) fly straight to the goal with the exposure
-critic off, progress as distance; level 3 as above.
+With ``RecoveryConfig.global_path`` False ("semantic-dwa alone": no global
+search at any point), semantic-dwa recovers without a global path: level 1
+(and 2) fly straight to the goal with the exposure critic off, progress as
+distance; level 3 as above. At level 0 that variant measures progress with the
+lookahead (``DwaConfig.lookahead_m``, :func:`companion.planning.dwa.lookahead_togo`:
+straight rays over the known map past each rollout's end, no search); the
+variant that recovers along a global path keeps plain distance.
 ``hierarchical`` goes from level 0 straight to level 2 (it already follows
 the path: level 1 would change nothing). An objective without a progress critic
 (``paper``) recovers with the default critics, which can follow the field.
@@ -171,6 +175,12 @@ class PlannerConfig:
         if dwa.weights is None:
             k = self.global_planner.cost_weight
             dwa = replace(dwa, weights=objective_weights(dwa.objective, dwa.max_speed_m_s, k))
+        dwa = replace(dwa, lookahead_k=self.global_planner.cost_weight)
+        if self.kind == "semantic-dwa" and self.recovery.global_path:
+            # The lookahead is the purely local variant's view past its rollouts; the
+            # variant that recovers along a global path keeps plain distance (its
+            # figures and tests were made so; with the lookahead it hovered longer).
+            dwa = replace(dwa, lookahead_m=0.0)
         return dwa.plain if self.kind == "dwa" else dwa
 
     @property

@@ -29,18 +29,19 @@ import math
 import statistics
 import time
 from collections import deque
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from companion.core.camera_model import Pose
-from companion.core.geodesy import geodetic_to_ned
+from companion.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from companion.core.sitemap import World, load_world
+from companion.core.taxonomy import class_index
 from companion.errors import CompanionError, ConfigError, LinkError
 from companion.frame_source import Frame, FrameSource, open_frame_source
 from companion.link import LinkConfig, VehicleLink
@@ -57,7 +58,9 @@ from companion.planning.costmap import (
     to_planning_map,
 )
 from companion.planning.costs import CostProfile, get_profile
+from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaState
+from companion.planning.global_planner import GlobalConfig
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState
 from companion.planning.planner import step as planner_step
 from companion.runtime.autopilot import Autopilot, BodyVelocity
@@ -66,8 +69,11 @@ from companion.runtime.flightlog import FlightLog
 from companion.runtime.mission_runner import MissionRunner, Phase
 from companion.runtime.notify import Notifier, watchdog_task
 from companion.runtime.slots import LatestSlot
+from companion.runtime.telemetry import VehicleTelemetry
+
+if TYPE_CHECKING:
+    from companion.mqtt.messages import Progress
 from companion.runtime.timebase import (
-    AttitudeSample,
     ClockOffset,
     PoseBuffer,
     PoseEstimate,
@@ -85,7 +91,8 @@ class RunOptions:
     Attributes:
         connect_url: MAVSDK URL of the autopilot.
         camera_source: what OpenCV opens, or an MJPEG URL.
-        mission: the validated mission; None is not flown here (see the MQTT issue).
+        mission: the validated mission; None flies only what arrives over MQTT
+            (``config.mqtt.broker_url`` must then be set).
         config: application settings.
         world: a site map used as the prior for unseen cells; None starts from
             the prior cost.
@@ -95,7 +102,7 @@ class RunOptions:
 
     connect_url: str
     camera_source: str
-    mission: Mission
+    mission: Mission | None
     config: AppConfig = field(default_factory=AppConfig)
     world: Path | None = None
     log_path: Path | None = None
@@ -256,22 +263,36 @@ class Application:
         segmenter: Segmenter,
         gate: GateWeights | None,
         flight_log: FlightLog | None,
+        telemetry: VehicleTelemetry | None = None,
+        takeover: bool = False,
+        notifier: Notifier | None = None,
     ) -> None:
+        if options.mission is None:
+            raise ConfigError("mission", "an Application flies one mission: none given")
+        if options.mission.frame != "local_ned":
+            raise ConfigError("mission.frame", "a global-frame mission: resolve it (local_mission)")
         self.options = options
-        self.config = options.config
-        self.mission = options.mission
+        self.mission: Mission = options.mission
+        self.config = mission_app_config(options.config, self.mission)
         self.link = link
+        # The vehicle's telemetry outlives a mission (run() owns it in service mode).
+        self.telemetry = telemetry if telemetry is not None else VehicleTelemetry(link)
+        # True: the vehicle is in the air under this companion's command (a mission
+        # replaced in flight); the runner takes over from the air instead of arming.
+        self.takeover = takeover
+        # pause: zero velocity in transit, offboard kept, until resume (the MQTT command).
+        self.paused = False
+        # Called with every /mission transition and /events entry (the MQTT events).
+        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
         self.autopilot = autopilot
         self.camera = camera
         self.segmenter = segmenter
         self.gate = gate
         self.flight_log = flight_log
-        self.poses = PoseBuffer()
-        self.clock = ClockOffset()
         self.frames: LatestSlot[TimedFrame] = LatestSlot("frames")
         self.maps: LatestSlot[MapSnapshot] = LatestSlot("maps")
         self.commands: LatestSlot[Command] = LatestSlot("commands")
-        self.profile = get_profile(self.mission.cost_profile)
+        self.profile = mission_profile(self.mission)
         self.cm_config = CostMapConfig()
         self.camera_model = self.config.camera.model()
         self.grid = mission_grid(
@@ -283,10 +304,6 @@ class Application:
         self.planner_pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
         # What the watchdogs and the result read (written on the event loop only).
         self.last_frame_local_s: float | None = None
-        self.connected = True
-        self.armed = False
-        self.battery_pct: float | None = None
-        self.flight_mode = "UNKNOWN"
         self.flight_m = 0.0
         self._last_ne: tuple[float, float] | None = None
         self.frames_seen = 0
@@ -297,8 +314,34 @@ class Application:
         self.last_admissible_s: float | None = None
         self.last_perception_s: float | None = None
         self.events: list[str] = []
-        # systemd's notify socket; a no-op outside a Type=notify service.
-        self.notifier = Notifier.from_environment()
+        # systemd's notify socket (run()'s, one per process): STATUS= per transition.
+        # READY=1, WATCHDOG=1 and STOPPING=1 are run()'s, not a mission's.
+        self.notifier = notifier if notifier is not None else Notifier(None)
+
+    # ----------------------------------------------------------- telemetry
+    @property
+    def poses(self) -> PoseBuffer:
+        return self.telemetry.poses
+
+    @property
+    def clock(self) -> ClockOffset:
+        return self.telemetry.clock
+
+    @property
+    def connected(self) -> bool:
+        return self.telemetry.connected
+
+    @property
+    def armed(self) -> bool:
+        return self.telemetry.armed
+
+    @property
+    def battery_pct(self) -> float | None:
+        return self.telemetry.battery_pct
+
+    @property
+    def flight_mode(self) -> str:
+        return self.telemetry.flight_mode
 
     # ----------------------------------------------------------- logging
     def record(self, channel: str, payload: dict[str, Any]) -> None:
@@ -307,6 +350,9 @@ class Application:
             self.notifier.status(f"mission {payload['to_state']}: {payload['reason']}")
         if self.flight_log is not None:
             self.flight_log.write(channel, float(payload["time_s"]), payload)
+        if channel in ("/mission", "/events"):
+            for listener in self.listeners:
+                listener(channel, payload)
 
     def event(self, kind: str, severity: str, message: str) -> None:
         """A failsafe, warning or notice: logged, kept for the result, written to the log."""
@@ -325,12 +371,10 @@ class Application:
 
     def vehicle_now_s(self) -> float:
         """Vehicle seconds now (mapped through the clock offset; local time before that)."""
-        now = time.monotonic()
-        mapped = self.clock.to_vehicle(now)
-        return now if mapped is None else mapped
+        return self.telemetry.vehicle_now_s()
 
     # ----------------------------------------------------------- tasks
-    async def serve(self, shutdown: Awaitable[object]) -> RunResult:
+    async def serve(self, shutdown: asyncio.Event) -> RunResult:
         """Run every task under one TaskGroup until the mission ends or ``shutdown``.
 
         A mission that fails for a reason the companion names (a refusal, a step
@@ -338,49 +382,117 @@ class Application:
         left through the hold path; it ends ``aborted`` with its result. Anything
         else is a bug and propagates.
         """
+        self.telemetry.position_listeners.append(self._take_position)
         try:
             await self._serve(shutdown)
         except* CompanionError as group:
             for exc in group.exceptions:
                 log.error("mission ended: %s", exc)
+        finally:
+            self.telemetry.position_listeners.remove(self._take_position)
         return self.result()
 
-    async def _serve(self, shutdown: Awaitable[object]) -> None:
+    async def _serve(self, shutdown: asyncio.Event) -> None:
         async with asyncio.TaskGroup() as tg:
+            # The telemetry readers (pose, status, streams) run in run()'s root group.
             background = [
-                tg.create_task(
-                    self._stamped("LOCAL_POSITION_NED", self._take_position), name="pose-position"
-                ),
-                tg.create_task(
-                    self._stamped("ATTITUDE", self._take_attitude), name="pose-attitude"
-                ),
-                tg.create_task(self._vehicle_status(), name="vehicle-status"),
-                tg.create_task(self.link.keep_streams(), name="keep-streams"),
                 tg.create_task(self._camera(), name="camera"),
                 tg.create_task(self._perception(), name="perception"),
                 tg.create_task(self._planner(), name="planner"),
                 tg.create_task(self._setpoints(), name="setpoints"),
                 tg.create_task(self._watchdogs(), name="watchdogs"),
                 tg.create_task(self._costmap_log(), name="costmap-log"),
-                # On the loop itself: a blocked loop stops the pings (systemd WatchdogSec).
-                tg.create_task(watchdog_task(self.notifier), name="systemd-watchdog"),
             ]
             stopper = tg.create_task(self._stop_on(shutdown), name="shutdown")
             mission = tg.create_task(self.runner.run(), name="mission")
-            # run() entered the link before this, and the runner is started: start-up done.
-            self.notifier.ready()
             try:
                 await mission
             finally:
-                self.notifier.stopping()
                 stopper.cancel()
                 for task in background:
                     task.cancel()
 
-    async def _stop_on(self, shutdown: Awaitable[object]) -> None:
-        await shutdown
-        self.notifier.stopping()  # now, not after the hold path: a stop, not a hang
+    async def _stop_on(self, shutdown: asyncio.Event) -> None:
+        await shutdown.wait()
         self.runner.request_abort("shutdown requested (signal)")
+
+    def close(self) -> None:
+        """Stop the worker threads (the mission is over, or was never flown)."""
+        self.perception_pool.shutdown(wait=False, cancel_futures=True)
+        self.planner_pool.shutdown(wait=False, cancel_futures=True)
+
+    # ----------------------------------------------------------- flight handle (MQTT)
+    def mission_state(self) -> str:
+        """The runner's phase, or ``paused`` while a pause holds the vehicle in transit."""
+        if self.paused and self.runner.phase is Phase.TRANSIT:
+            return "paused"
+        return self.runner.phase.value
+
+    def progress(self) -> Progress:
+        """Distances (metres, from the estimate) to the goal and the current target."""
+        from companion.mqtt.messages import Progress
+
+        pose = self.poses.latest()
+        total = len(self.mission.targets)
+        if pose is None:
+            return Progress(None, None, self.runner.targets_done, total)
+        p = pose.pose_ned
+        goal = self.mission.targets[-1]
+        target = self.runner.target_ne_m
+        return Progress(
+            math.hypot(p.north_m - goal.north_m, p.east_m - goal.east_m),
+            None if target is None else math.hypot(p.north_m - target[0], p.east_m - target[1]),
+            self.runner.targets_done,
+            total,
+        )
+
+    def cost_under(self, north_m: float, east_m: float) -> float | None:
+        """Cost 0..1 of the newest planning map at a NED point; None without a map or off it."""
+        snap = self.maps.peek()
+        if snap is None:
+            return None
+        g = snap.value.pmap.grid
+        i, j, inside = g.cells(np.asarray(north_m), np.asarray(east_m))
+        if not bool(inside):
+            return None
+        return float(snap.value.pmap.cost[int(i), int(j)])
+
+    def command(self, name: str, reason: str) -> str | None:
+        """An operator's command (MQTT): None when carried out or requested, else why not.
+
+        abort -> hold and abort; rtl -> return to launch; land -> hold, then land;
+        pause -> zero velocity in transit (offboard kept) until resume; replace -> hold
+        and abort, for a mission that takes over from the air.
+        """
+        runner = self.runner
+        phase = runner.phase
+        if phase in (Phase.DONE, Phase.ABORTED):
+            return f"the mission has ended ({phase.value})"
+        if name == "pause":
+            if phase is not Phase.TRANSIT:
+                return f"pause acts in transit only (now {phase.value})"
+            self.paused = True
+            self.event("pause", "info", reason)
+        elif name == "resume":
+            if not self.paused:
+                return "not paused"
+            self.paused = False
+            self.event("resume", "info", reason)
+        elif name == "abort":
+            runner.request_abort(reason)
+        elif name == "rtl":
+            runner.request_rtl(reason, kind="rtl command")
+        elif name == "land":
+            runner.request_end("land command", reason, end_action="land")
+        elif name == "replace":
+            if runner.landing:
+                return "a landing or a return to launch is under way"
+            if not phase.flying and phase is not Phase.PREFLIGHT and phase is not Phase.ARM:
+                return f"cannot replace in phase {phase.value}"
+            runner.request_hold("replaced", reason)
+        else:
+            return f"unknown command {name!r}"
+        return None
 
     def result(self) -> RunResult:
         return RunResult(
@@ -395,72 +507,13 @@ class Application:
             events=tuple(self.events),
         )
 
-    async def _stamped(self, message_name: str, take: Any) -> None:
-        """Every ``message_name`` (raw, so that its ``time_boot_ms`` survives) to
-        ``take(vehicle_time_s, fields)``; each one also feeds the clock offset."""
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-
-        updates = MavlinkDirectAsync(self.link.system).subscribe_message(message_name)
-        try:
-            async for message in updates:
-                fields = json.loads(message.fields_json)
-                t = float(fields["time_boot_ms"]) / 1000.0
-                self.clock.observe(t, time.monotonic())
-                take(t, fields)
-        finally:
-            await updates.aclose()
-
-    def _take_position(self, t: float, f: dict[str, float]) -> None:
-        sample = PositionSample(t, f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"])
-        self.poses.add_position(sample)
+    def _take_position(self, sample: PositionSample) -> None:
+        """The flown distance, from the estimate, while armed in a flying phase."""
         if self.armed and self.runner.phase.flying:
             here = (sample.north_m, sample.east_m)
             if self._last_ne is not None:
                 self.flight_m += math.hypot(here[0] - self._last_ne[0], here[1] - self._last_ne[1])
             self._last_ne = here
-
-    def _take_attitude(self, t: float, f: dict[str, float]) -> None:
-        self.poses.add_attitude(AttitudeSample(t, f["roll"], f["pitch"], f["yaw"], f["yawspeed"]))
-
-    async def _vehicle_status(self) -> None:
-        """Armed, mode, battery and link state at 2 Hz, for the watchdogs and the log."""
-        from mavsdk.exceptions import MavsdkError
-
-        tel = self.link.telemetry
-        while True:
-            try:
-                self.connected = bool(await self.link.system.is_connected())
-                self.armed = bool(await tel.armed())
-                mode = await tel.flight_mode()
-                self.flight_mode = str(getattr(mode, "name", mode))
-                battery = await tel.battery()
-                pct = float(battery.remaining_percent)
-                self.battery_pct = pct if math.isfinite(pct) else None
-            except MavsdkError as exc:
-                log.debug("status read failed: %r", exc)
-            pose = self.poses.latest()
-            if pose is not None:
-                p = pose.pose_ned
-                self.record(
-                    "/telemetry",
-                    {
-                        "time_s": pose.time_s,
-                        "north_m": p.north_m,
-                        "east_m": p.east_m,
-                        "down_m": p.down_m,
-                        "vn_m_s": pose.vn_m_s,
-                        "ve_m_s": pose.ve_m_s,
-                        "vd_m_s": pose.vd_m_s,
-                        "roll_deg": math.degrees(p.roll_rad),
-                        "pitch_deg": math.degrees(p.pitch_rad),
-                        "yaw_deg": math.degrees(p.yaw_rad),
-                        "battery_pct": self.battery_pct,
-                        "mode": self.flight_mode,
-                        "armed": self.armed,
-                        "connected": self.connected,
-                    },
-                )
-            await asyncio.sleep(0.5)
 
     async def _camera(self) -> None:
         """Frames into the slot, stamped in vehicle time; reopens a source that ended."""
@@ -668,6 +721,7 @@ class Application:
             or perception_age > fs.camera_zero_after_s
             # Outside transit (a failsafe is being carried out) nothing but zero is sent.
             or self.runner.phase is not Phase.TRANSIT
+            or self.paused
         )
         if stale:
             return BodyVelocity(0.0, 0.0, down, 0.0), "zero", age
@@ -763,7 +817,7 @@ class Application:
                 self.runner.notify_link_lost()
                 continue
             if self.battery_pct is not None and self.battery_pct <= fs.low_battery_pct:
-                self.runner.request_rtl(f"battery at {self.battery_pct:.0f} %")
+                self.runner.request_low_battery(f"battery at {self.battery_pct:.0f} %")
             pose = self.poses.latest()
             if pose is not None and fence is not None:
                 p = pose.pose_ned
@@ -843,11 +897,89 @@ def _perception_step(
 
 
 def planner_config(mission: Mission) -> PlannerConfig:
-    """The mission's planner at the mission's cruise speed."""
+    """The mission's planner at the mission's cruise speed, with its critic weights
+    and exposure discount where it sets them (the others stay the objective's)."""
+    dwa = replace(DwaConfig(), max_speed_m_s=mission.cruise_m_s)
+    weights = mission.planner_weights
+    if weights.discount_per_s is not None:
+        dwa = replace(dwa, discount_per_s=weights.discount_per_s)
+    overrides = weights.critic_overrides()
+    global_planner = GlobalConfig()
+    if overrides:
+        base = objective_weights(dwa.objective, dwa.max_speed_m_s, global_planner.cost_weight)
+        dwa = replace(dwa, weights=replace(base, **overrides))
     return PlannerConfig(
         kind=mission.planner,
-        dwa=replace(DwaConfig(), max_speed_m_s=mission.cruise_m_s),
+        dwa=dwa,
+        global_planner=global_planner,
         goal_tolerance_m=mission.goal_tolerance_m,
+    )
+
+
+def mission_profile(mission: Mission) -> CostProfile:
+    """The mission's cost profile with its per-class overrides."""
+    profile = get_profile(mission.cost_profile)
+    if not mission.cost_overrides:
+        return profile
+    costs = profile.costs.copy()
+    for name, cost in mission.cost_overrides.items():
+        costs[class_index(name)] = cost
+    return replace(profile, costs=costs)
+
+
+def mission_app_config(config: AppConfig, mission: Mission) -> AppConfig:
+    """``config`` with the mission's failsafe settings over its own."""
+    overrides: dict[str, Any] = dict(mission.failsafe.overrides())
+    if not overrides:
+        return config
+    return replace(config, failsafe=replace(config.failsafe, **overrides))
+
+
+async def local_mission(
+    mission: Mission, link: VehicleLink, poses: PoseBuffer, timeout_s: float = 10.0
+) -> Mission:
+    """``mission`` in the local NED frame. A global-frame one is placed about the EKF
+    origin: a GLOBAL_POSITION_INT (WGS-84) minus the LOCAL_POSITION_NED estimate at
+    the same ``time_boot_ms`` (both streams the link waits for), so that a moving
+    vehicle places it as well as a still one.
+
+    Raises:
+        LinkError: no global position matched a local one within ``timeout_s``.
+        MissionRejected: a point too far from the origin for the local frame.
+    """
+    if mission.frame == "local_ned":
+        return mission
+    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+    updates = MavlinkDirectAsync(link.system).subscribe_message("GLOBAL_POSITION_INT")
+    recent: deque[dict[str, Any]] = deque(maxlen=20)
+    try:
+        async with asyncio.timeout(timeout_s):
+            async for message in updates:
+                recent.append(json.loads(message.fields_json))
+                # The local samples that bracket a global one often come just after it.
+                for f in recent:
+                    pose = poses.at(float(f["time_boot_ms"]) / 1000.0)
+                    if pose is None:
+                        continue
+                    lat0, lon0, _ = ned_to_geodetic(
+                        -pose.pose_ned.north_m,
+                        -pose.pose_ned.east_m,
+                        0.0,
+                        float(f["lat"]) / 1e7,
+                        float(f["lon"]) / 1e7,
+                        0.0,
+                    )
+                    log.info("global mission placed about the origin %.7f, %.7f", lat0, lon0)
+                    return mission.to_local(lat0, lon0)
+    except TimeoutError:
+        pass
+    finally:
+        await updates.aclose()
+    raise LinkError(
+        "GLOBAL_POSITION_INT",
+        f"no global position matched to the local estimate within {timeout_s:.0f} s: "
+        "a global-frame mission cannot be placed",
     )
 
 
@@ -856,13 +988,33 @@ def planner_config(mission: Mission) -> PlannerConfig:
 
 async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
     """Open every resource (camera first: a bad source fails before anything flies),
-    fly the mission, and leave through the failsafe path on any error."""
+    fly the mission, and leave through the failsafe path on any error.
+
+    With ``config.mqtt.broker_url`` set this is a service: missions come over MQTT
+    (``options.mission``, when given, is flown first) until ``shutdown``; the result
+    is the last mission's (``idle`` when none flew).
+
+    One root TaskGroup: the vehicle's telemetry readers (``pose-position``,
+    ``pose-attitude``, ``vehicle-status``, ``keep-streams``) for the whole run, and
+    ``missions`` (each mission's Application and its own TaskGroup inside it),
+    ``systemd-watchdog`` (WATCHDOG=1 from the loop) and ``shutdown`` (STOPPING=1 and
+    the stop event every mission sees); in service mode also ``mqtt`` (the broker
+    connection) and ``telemetry`` (its publisher). Nothing on the setpoint path
+    awaits the broker. systemd's READY=1 goes out once the link is up (in service
+    mode once the ``mqtt`` task is started, never waiting for the broker);
+    STOPPING=1 at ``shutdown``, and in one-mission mode when that mission ends.
+    """
     config = options.config
+    service = config.mqtt.broker_url is not None
+    if options.mission is None and not service:
+        raise ConfigError("--mission", "required without a broker (--broker)")
     segmenter = Segmenter(
         config.segmentation_weights, config.segmentation_backend, config.segmentation_threads
     )
     gate = GateWeights.load(config.gate_weights) if config.gate == "learned" else None
+    notifier = Notifier.from_environment()  # one per process, closed at exit
     async with contextlib.AsyncExitStack() as stack:
+        stack.callback(notifier.close)
         source = open_frame_source(options.camera_source)
         await source.__aenter__()
         stack.push_async_exit(source.__aexit__)
@@ -878,12 +1030,85 @@ async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
             )
         )
         autopilot = await Autopilot.detect(link)
-        app = Application(options, link, autopilot, camera, segmenter, gate, flight_log)
-        try:
-            return await app.serve(shutdown)
-        finally:
-            app.perception_pool.shutdown(wait=False, cancel_futures=True)
-            app.planner_pool.shutdown(wait=False, cancel_futures=True)
+
+        def record(channel: str, payload: dict[str, Any]) -> None:
+            if flight_log is not None:
+                flight_log.write(channel, float(payload["time_s"]), payload)
+
+        vehicle = VehicleTelemetry(link, record)
+
+        def application(mission: Mission, takeover: bool) -> Application:
+            return Application(
+                replace(options, mission=mission),
+                link,
+                autopilot,
+                camera,
+                segmenter,
+                gate,
+                flight_log,
+                vehicle,
+                takeover,
+                notifier,
+            )
+
+        async def fly(app: Application, stop: asyncio.Event) -> RunResult:
+            nonlocal camera
+            try:
+                return await app.serve(stop)
+            finally:
+                camera = app.camera  # the camera task may have reopened the source
+                app.close()
+
+        stopped = asyncio.Event()  # set once ``shutdown`` is done (a signal)
+        stopping_sent = False
+
+        def stopping() -> None:
+            nonlocal stopping_sent
+            if not stopping_sent:
+                stopping_sent = True
+                notifier.stopping()
+
+        async def watch_shutdown() -> None:
+            if isinstance(shutdown, asyncio.Future):
+                await asyncio.shield(shutdown)  # cancelling this task leaves it alone
+            else:
+                await shutdown
+            stopping()  # now, not after the hold path: a stop, not a hang
+            stopped.set()
+
+        async with asyncio.TaskGroup() as root:
+            background = [root.create_task(coro, name=name) for name, coro in vehicle.tasks()]
+            # On the loop itself: a blocked loop stops the pings (systemd WatchdogSec).
+            background.append(root.create_task(watchdog_task(notifier), name="systemd-watchdog"))
+            background.append(root.create_task(watch_shutdown(), name="shutdown"))
+            try:
+                if not service:
+                    assert options.mission is not None
+                    notifier.ready()  # the link is up
+                    try:
+                        mission = await local_mission(options.mission, link, vehicle.poses)
+                        app = application(mission, takeover=False)
+                        return await root.create_task(fly(app, stopped), name="missions")
+                    finally:
+                        stopping()  # one mission: the process ends with it
+                from companion.mqtt.service import serve
+
+                async def prepare(mission: Mission, takeover: bool) -> Application:
+                    # A global-frame upload is placed about the EKF origin first.
+                    local = await local_mission(mission, link, vehicle.poses)
+                    return application(local, takeover)
+
+                # READY=1 as soon as the broker task is started: a broker that is
+                # down must not hold the start (systemd would fail and restart it).
+                result = await serve(
+                    options, vehicle, root, prepare, fly, stopped, ready=notifier.ready
+                )
+                stopping()
+                return result
+            finally:
+                for task in background:
+                    task.cancel()
+    raise AssertionError("unreachable")  # the TaskGroup re-raises or run() returned
 
 
 def validate_inputs(options: RunOptions) -> None:

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlsplit
 
 import yaml
 
@@ -30,6 +33,11 @@ def _positive(owner: object, *names: str) -> None:
             raise ConfigError(f"{prefix}.{name}", f"must be a finite number > 0, got {value!r}")
 
 
+# What the runner can really command (companion/runtime/mission_runner.py).
+LINK_LOST_ACTIONS = ("hold", "rtl", "land")
+LOW_BATTERY_ACTIONS = ("rtl", "land")
+
+
 @dataclass(frozen=True)
 class FailsafeConfig:
     """What the companion does when something stops; every time in seconds.
@@ -42,8 +50,13 @@ class FailsafeConfig:
         camera_end_after_s: no new frame for this long: the mission's end action.
         link_wait_s: after a MAVLink loss, how long to wait for the link to come
             back before giving up (the autopilot's own GCS/offboard-loss failsafe
-            acts meanwhile); once back, the vehicle is told to hold.
-        low_battery_pct: at or below this remaining charge: return to launch.
+            acts meanwhile); once back, ``link_lost_action``.
+        link_lost_action: what the vehicle is told once the link is back within
+            ``link_wait_s``: ``hold`` (then the mission is aborted), ``rtl`` or
+            ``land``. (While it is away nothing can be commanded: the autopilot's
+            own failsafe acts.)
+        low_battery_pct: at or below this remaining charge: ``low_battery_action``.
+        low_battery_action: ``rtl`` (return to launch) or ``land`` (where it is).
         no_admissible_hold_s: no admissible trajectory for this long: hold and report.
     """
 
@@ -54,6 +67,8 @@ class FailsafeConfig:
     link_wait_s: float = 30.0
     low_battery_pct: float = 20.0
     no_admissible_hold_s: float = 5.0
+    link_lost_action: str = "hold"
+    low_battery_action: str = "rtl"
 
     def __post_init__(self) -> None:
         _positive(
@@ -73,6 +88,12 @@ class FailsafeConfig:
             )
         if not 0.0 <= self.low_battery_pct < 100.0:
             raise ConfigError("failsafe.low_battery_pct", "must be in [0, 100)")
+        if self.link_lost_action not in LINK_LOST_ACTIONS:
+            raise ConfigError("failsafe.link_lost_action", f"one of {', '.join(LINK_LOST_ACTIONS)}")
+        if self.low_battery_action not in LOW_BATTERY_ACTIONS:
+            raise ConfigError(
+                "failsafe.low_battery_action", f"one of {', '.join(LOW_BATTERY_ACTIONS)}"
+            )
 
 
 _CAMERA = CameraModel()  # the one default camera (the mock renders the same one)
@@ -97,6 +118,83 @@ class CameraConfig:
         )
 
 
+_MQTT_SCHEMES = {"mqtt": 1883, "mqtts": 8883}
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    """The broker the companion takes missions from and publishes telemetry to.
+
+    Attributes:
+        broker_url: ``mqtt://HOST[:PORT]`` or ``mqtts://HOST[:PORT]`` (TLS); None: no
+            MQTT (``companion run`` then needs ``--mission``).
+        vehicle_id: the ``<id>`` of the topics ``companion/<id>/...``; letters, digits,
+            ``-`` and ``_`` only.
+        username, password: broker credentials; None connects without. Set them here
+            or in ``COMPANION_MQTT_USERNAME`` / ``COMPANION_MQTT_PASSWORD`` (which win),
+            never on the command line.
+        ca_file: the CA certificate that signed the broker's (mqtts); None uses the
+            system's trust store.
+        telemetry_rate_hz: telemetry messages per second (at least 2).
+        keepalive_s: MQTT keep-alive; the broker publishes the last will (``offline``)
+            after 1.5 times this without a packet.
+        publish_queue: outgoing messages held while the broker is slow or away; the
+            oldest is dropped (and counted) when it is full.
+        reconnect_min_s, reconnect_max_s: the reconnect back-off in seconds, doubling
+            from the one to the other; the 2 s cap brings telemetry back within about
+            2 s of a broker's restart, however long it was away.
+    """
+
+    broker_url: str | None = None
+    vehicle_id: str | None = None
+    username: str | None = None
+    password: str | None = None
+    ca_file: Path | None = None
+    telemetry_rate_hz: float = 4.0
+    keepalive_s: int = 10
+    publish_queue: int = 256
+    reconnect_min_s: float = 0.5
+    reconnect_max_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "telemetry_rate_hz", "keepalive_s", "publish_queue", "reconnect_min_s")
+        if self.telemetry_rate_hz < 2.0:
+            raise ConfigError("mqtt.telemetry_rate_hz", "must be >= 2 Hz")
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ConfigError("mqtt.reconnect_max_s", "must be >= reconnect_min_s")
+        if self.broker_url is not None:
+            self.endpoint()  # raises on a bad URL
+            if self.vehicle_id is None:
+                raise ConfigError("mqtt.vehicle_id", "required with a broker")
+        if self.vehicle_id is not None and not re.fullmatch(
+            r"[A-Za-z0-9_-]{1,64}", self.vehicle_id
+        ):
+            raise ConfigError(
+                "mqtt.vehicle_id", f"{self.vehicle_id!r}: letters, digits, - and _ only (1-64)"
+            )
+
+    def endpoint(self) -> tuple[str, int, bool]:
+        """(host, port, tls) of ``broker_url``; ConfigError for a URL that is not one."""
+        url = urlsplit(self.broker_url or "")
+        if url.scheme not in _MQTT_SCHEMES or not url.hostname:
+            raise ConfigError(
+                "mqtt.broker_url", f"{self.broker_url!r}: expected mqtt://HOST[:PORT] or mqtts://"
+            )
+        try:
+            port = url.port or _MQTT_SCHEMES[url.scheme]
+        except ValueError as exc:
+            raise ConfigError("mqtt.broker_url", f"bad port: {exc}") from exc
+        return url.hostname, port, url.scheme == "mqtts"
+
+    def with_environment(self, env: Mapping[str, str]) -> MqttConfig:
+        """Credentials from ``COMPANION_MQTT_USERNAME`` / ``COMPANION_MQTT_PASSWORD``."""
+        return dataclasses.replace(
+            self,
+            username=env.get("COMPANION_MQTT_USERNAME") or self.username,
+            password=env.get("COMPANION_MQTT_PASSWORD") or self.password,
+        )
+
+
 @dataclass(frozen=True)
 class AppConfig:
     """Settings of ``companion run``.
@@ -115,6 +213,7 @@ class AppConfig:
         altitude_gain_per_s: vertical speed per metre of altitude error.
         max_climb_m_s: cap on that vertical speed.
         costmap_interval_s: how often a cost-map snapshot goes to the flight log.
+        mqtt: the broker (missions and telemetry over MQTT); off by default.
     """
 
     setpoint_rate_hz: float = 20.0
@@ -131,6 +230,7 @@ class AppConfig:
     costmap_interval_s: float = 1.0
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    mqtt: MqttConfig = field(default_factory=MqttConfig)
 
     def __post_init__(self) -> None:
         _positive(
@@ -169,7 +269,11 @@ class AppConfig:
         return cls.from_mapping(data or {}, where=path.name)
 
 
-_NESTED: dict[str, type] = {"failsafe": FailsafeConfig, "camera": CameraConfig}
+_NESTED: dict[str, type] = {
+    "failsafe": FailsafeConfig,
+    "camera": CameraConfig,
+    "mqtt": MqttConfig,
+}
 
 
 def _build(cls: type[Any], data: Any, where: str) -> Any:
@@ -183,8 +287,14 @@ def _build(cls: type[Any], data: Any, where: str) -> Any:
     for name, value in data.items():
         if name in _NESTED:
             kwargs[name] = _build(_NESTED[name], value, f"{where}.{name}")
-        elif name in ("segmentation_weights", "gate_weights"):
-            kwargs[name] = Path(str(value))
+        elif name in ("segmentation_weights", "gate_weights", "ca_file"):
+            kwargs[name] = None if value is None else Path(str(value))
+        elif getattr(cls(), name) is None:  # an optional string (the mqtt section)
+            if value is not None and not isinstance(value, str):
+                raise ConfigError(
+                    f"{where}.{name}", f"expected a string, got {type(value).__name__}"
+                )
+            kwargs[name] = value
         else:
             default = getattr(cls(), name)
             if (

@@ -62,11 +62,17 @@ class Phase(enum.StrEnum):
 
 @dataclass(frozen=True)
 class Interrupt:
-    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort."""
+    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort.
+
+    ``end_action``: for ``end``, the action to carry out instead of the mission's
+    (the MQTT ``land`` command), None: the mission's own; for ``rtl``, ``land``
+    instead of the return (the low-battery action), None: return to launch.
+    """
 
     action: str
     kind: str
     reason: str
+    end_action: str | None = None
 
     @property
     def rank(self) -> int:
@@ -93,6 +99,7 @@ class MissionRunner:
         self.phase = Phase.PREFLIGHT
         self.reached = False
         self.target_ne_m: tuple[float, float] | None = None
+        self.targets_done = 0
         self.transit_since_s: float | None = None
         self._interrupt: Interrupt | None = None
         self._handling: Interrupt | None = None
@@ -129,12 +136,23 @@ class MissionRunner:
         """Hold where it is and abort the mission."""
         self._request(Interrupt("hold", kind, reason))
 
-    def request_end(self, kind: str, reason: str) -> None:
-        """Hold, then the mission's end action."""
-        self._request(Interrupt("end", kind, reason))
+    def request_end(self, kind: str, reason: str, end_action: str | None = None) -> None:
+        """Hold, then the mission's end action (or ``end_action`` when given)."""
+        self._request(Interrupt("end", kind, reason, end_action))
 
-    def request_rtl(self, reason: str) -> None:
-        self._request(Interrupt("rtl", "low battery", reason))
+    def request_rtl(self, reason: str, kind: str = "low battery") -> None:
+        """Return to launch now (the MQTT ``rtl`` command); ranks above everything."""
+        self._request(Interrupt("rtl", kind, reason))
+
+    def request_low_battery(self, reason: str) -> None:
+        """The failsafe's ``low_battery_action`` (rtl or land), ranked as a return."""
+        action = self.app.config.failsafe.low_battery_action
+        self._request(Interrupt("rtl", "low battery", f"{reason}: {action}", action))
+
+    @property
+    def landing(self) -> bool:
+        """A landing or a return to launch is under way (nothing may turn it into a hover)."""
+        return self._landing()
 
     def request_abort(self, reason: str) -> None:
         self._request(Interrupt("abort", "abort", reason))
@@ -215,6 +233,46 @@ class MissionRunner:
             return app.clock.offset_s is not None and app.poses.latest() is not None
 
         await self._until("first position and attitude", stamped, 30.0)
+        if app.takeover and await tel.armed():
+            await self._take_over()
+        else:
+            await self._start_on_the_ground()
+        self.transit_since_s = time.monotonic()
+        self._to(Phase.TRANSIT, f"{autopilot.flavour.value} offboard control active")
+        for i, target in enumerate(self.mission.targets):
+            self.target_ne_m = (target.north_m, target.east_m)
+            name = "goal" if i == len(self.mission.targets) - 1 else f"waypoint {i}"
+
+            async def arrived(t: tuple[float, float] = self.target_ne_m) -> bool:
+                pose = app.poses.latest()
+                if pose is None:
+                    return False
+                p = pose.pose_ned
+                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < self.mission.goal_tolerance_m
+
+            await self._until(f"reach {name}", arrived, 1800.0)
+            self.targets_done = i + 1
+            app.event("transit", "info", f"reached {name} ({target.north_m}, {target.east_m})")
+        self.reached = True
+        self._to(Phase.END_ACTION, "goal reached")
+        await self._end_action(self.mission.end_action, wait=True)
+        self._to(Phase.DONE, f"end action {self.mission.end_action} done")
+
+    async def _take_over(self) -> None:
+        """A mission that replaced the one this companion was flying: the vehicle is in
+        the air (holding, armed); offboard again from where it is, no arming, no takeoff."""
+        app, autopilot = self.app, self.app.autopilot
+
+        async def seeing() -> bool:
+            return app.frames_seen > 0
+
+        await self._until("first camera frame through perception", seeing, 30.0)
+        self._to(Phase.OFFBOARD, "taking over in the air (mission replaced)")
+        await self._step("offboard", autopilot.start_offboard(BodyVelocity(0, 0, 0, 0)), 15.0)
+
+    async def _start_on_the_ground(self) -> None:
+        """Preflight, arm, takeoff, offboard."""
+        app, autopilot, tel = self.app, self.app.autopilot, self.app.link.telemetry
 
         async def healthy() -> bool:
             return bool(await tel.health_all_ok())
@@ -253,25 +311,6 @@ class MissionRunner:
         await self._until("takeoff altitude", at_altitude, 90.0)
         self._to(Phase.OFFBOARD, "at altitude")
         await self._step("offboard", autopilot.start_offboard(BodyVelocity(0, 0, 0, 0)), 15.0)
-        self.transit_since_s = time.monotonic()
-        self._to(Phase.TRANSIT, f"{autopilot.flavour.value} offboard control active")
-        for i, target in enumerate(self.mission.targets):
-            self.target_ne_m = (target.north_m, target.east_m)
-            name = "goal" if i == len(self.mission.targets) - 1 else f"waypoint {i}"
-
-            async def arrived(t: tuple[float, float] = self.target_ne_m) -> bool:
-                pose = app.poses.latest()
-                if pose is None:
-                    return False
-                p = pose.pose_ned
-                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < self.mission.goal_tolerance_m
-
-            await self._until(f"reach {name}", arrived, 1800.0)
-            app.event("transit", "info", f"reached {name} ({target.north_m}, {target.east_m})")
-        self.reached = True
-        self._to(Phase.END_ACTION, "goal reached")
-        await self._end_action(self.mission.end_action, wait=True)
-        self._to(Phase.DONE, f"end action {self.mission.end_action} done")
 
     async def _end_action(self, action: str, wait: bool) -> None:
         autopilot, tel = self.app.autopilot, self.app.link.telemetry
@@ -317,22 +356,30 @@ class MissionRunner:
             if not self.app.connected:
                 self.app.event("link lost", "critical", f"no link for {wait_s:.0f} s: giving up")
                 return
-            self.app.event("link back", "warning", "MAVLink back: holding")
-            await self._safe_hold(reason)
+            after = self.app.config.failsafe.link_lost_action
+            self.app.event("link back", "warning", f"MAVLink back: {after}")
+            if after == "hold":
+                await self._safe_hold(reason)
+            else:
+                await self._return_or_land(after, reason)
         elif action in ("hold", "abort"):
             await self._safe_hold(reason)
         elif action == "end":
             await self._safe_hold(reason)
             self._to(Phase.END_ACTION, reason)
             try:
-                await self._end_action(self.mission.end_action, wait=False)
+                await self._end_action(interrupt.end_action or self.mission.end_action, wait=False)
             except Exception as exc:
                 self.app.event("error", "critical", f"end action failed: {exc!r}")
-        elif action == "rtl":
-            try:
-                self._end_action_started = "rtl"
-                self._to(Phase.END_ACTION, reason)
-                await self.app.autopilot.end_action("rtl")
-            except Exception as exc:
-                self.app.event("error", "critical", f"RTL failed: {exc!r}; holding")
-                await self._safe_hold(reason)
+        elif action == "rtl":  # a return, or the low-battery action (land)
+            await self._return_or_land(interrupt.end_action or "rtl", reason)
+
+    async def _return_or_land(self, what: str, reason: str) -> None:
+        """``rtl`` or ``land`` now; a hold when the autopilot refuses it."""
+        try:
+            self._end_action_started = what
+            self._to(Phase.END_ACTION, reason)
+            await self.app.autopilot.end_action(what)
+        except Exception as exc:
+            self.app.event("error", "critical", f"{what.upper()} failed: {exc!r}; holding")
+            await self._safe_hold(reason)

@@ -5,7 +5,8 @@ a filesystem path (``/run/systemd/notify``) or, with a leading ``@``, a name in
 the abstract namespace. Each message is one datagram of newline-separated
 ``KEY=VALUE`` assignments:
 
-- ``READY=1``: start-up finished (the link is up, the mission runner started);
+- ``READY=1``: start-up finished (the link is up; in service mode the broker task is
+  started, not necessarily connected);
   systemd holds ``systemctl start`` and ordered units until then, and the
   watchdog is armed from here on;
 - ``WATCHDOG=1``: alive; with ``WatchdogSec=`` systemd kills and (with

@@ -29,7 +29,7 @@ def test_minimal_mission_defaults():
         ("name: x", "goal"),
         ("name: x\ngoal: [1, 2]\naltitude_m: 500", "altitude_m"),
         ("name: x\ngoal: [1, 2]\nplanner: rrt", "planner"),
-        ("name: x\ngoal: {north_m: 1}", "goal"),
+        ("name: x\ngoal: {north_m: 1}", "goal.east_m"),
         ("name: x\ngoal: [1, 2]\nspeed: 3", "speed"),
         ("name: x\ngoal: [500, 2]\ngeofence: {polygon: [[0,0],[0,100],[100,100],[100,0]]}", "goal"),
         ("name: x\ngoal: [50, 50]\nno_fly: [[[40,40],[40,60],[60,60],[60,40]]]", "goal"),
@@ -62,3 +62,17 @@ def test_load_mission_takes_a_string_path_and_names_an_unreadable_file(tmp_path:
         load_mission(str(tmp_path / "missing.yaml"))
     assert err.value.field == "file"
     assert "missing.yaml" in err.value.reason
+
+
+def test_cli_prints_every_error_with_its_path(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ngoal: [1, true]\naltitude_m: '20'\ncruise_ms: 3\n")
+    assert mission_main(["validate", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert f"{bad}: INVALID: 3 error(s)" in err
+    for line in (
+        "  goal[1]: Input should be a valid number",
+        "  altitude_m: Input should be a valid number",
+        "  cruise_ms: unknown key",
+    ):
+        assert line in err.splitlines()

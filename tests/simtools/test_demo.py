@@ -39,7 +39,8 @@ def test_companion_demo_flies_the_crossing_and_reports(tmp_path: Path) -> None:
     def listen() -> None:  # the fake service manager, beside the flight
         while not stop.is_set():
             with contextlib.suppress(TimeoutError):
-                got.append((time.monotonic(), sock.recv(4096).decode()))
+                data = sock.recv(4096)  # stamped once it arrived, not before the wait
+                got.append((time.monotonic(), data.decode()))
 
     listener = threading.Thread(target=listen, name="fake-systemd")
     listener.start()

@@ -141,11 +141,22 @@ def test_every_variable_the_unit_uses_is_in_the_env_file() -> None:
     assert used == {
         "COMPANION_CONNECT",
         "COMPANION_CAMERA",
-        "COMPANION_MISSION",
         "COMPANION_LOG",
         "COMPANION_EXTRA_ARGS",
     }
     assert used <= defined, used - defined
+
+
+def test_the_mission_is_optional_and_no_secret_is_in_the_readable_files() -> None:
+    """A service over MQTT runs without a mission (a restart must not refly one):
+    --mission comes only from COMPANION_EXTRA_ARGS; passwords only in the env file."""
+    exec_start = directives(unit_text())["ExecStart"][0]
+    assert "--mission" not in exec_start
+    config = (ROOT / "systemd" / "config.yaml").read_text(encoding="utf-8")
+    assert not re.search(r"^\s*(username|password)\s*:", config, re.MULTILINE)
+    assert "chmod 600" not in config
+    env = ENV_FILE.read_text(encoding="utf-8")
+    assert re.search(r"^#COMPANION_MQTT_PASSWORD=", env, re.MULTILINE)
 
 
 def test_the_example_config_loads_and_equals_the_defaults() -> None:
@@ -201,7 +212,8 @@ def test_install_script_is_idempotent_and_starts_nothing(tmp_path: Path) -> None
     assert config.read_text(encoding="utf-8") == (ROOT / "systemd/config.yaml").read_text(
         encoding="utf-8"
     )
-    assert env_file.stat().st_mode & 0o777 == 0o640
+    assert env_file.stat().st_mode & 0o777 == 0o600  # may hold the broker password
+    assert config.stat().st_mode & 0o777 == 0o644  # the transient user reads it
     config.write_text("gate: always\n", encoding="utf-8")  # the operator's own settings
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=30)
     assert second.returncode == 0, second.stderr

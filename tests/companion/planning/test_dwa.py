@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,14 +12,15 @@ from companion.planning.dwa import (
     adapt_samples,
     dynamic_window,
     gather,
+    lookahead_togo,
     plan,
     rollout,
     sample_controls,
     score,
 )
-from companion.planning.planner import PlannerConfig
+from companion.planning.planner import PlannerConfig, RecoveryConfig
 from simtools.simulate import fly
-from tests.companion.planning.helpers import make_map
+from tests.companion.planning.helpers import band_map, make_map
 
 CFG = DwaConfig(samples=300)
 GOLDEN = {
@@ -74,8 +76,12 @@ def test_never_picks_a_colliding_rollout_when_a_free_one_exists(obstacles, yaw, 
         assert d.reason is None
         assert s.admissible[d.chosen_index]
         traj = d.trajectory_ne_m
+        # The planner sees the obstacles rasterised on 0.5 m cells, so a circle's edge
+        # is known to within half a cell's diagonal (hypothesis found a start 0.38 m
+        # from an edge whose chosen rollout came 0.085 m inside the exact circle).
+        edge_m = 0.5 * np.sqrt(2.0) / 2.0
         for on, oe, r in obstacles:
-            assert np.min(np.hypot(traj[:, 0] - on, traj[:, 1] - oe)) > r
+            assert np.min(np.hypot(traj[:, 0] - on, traj[:, 1] - oe)) > r - edge_m
     else:
         assert d.reason is not None and d.speed_m_s == 0.0
         assert d.rejected_by.get("clearance") == len(v)
@@ -102,10 +108,13 @@ def test_golden_decision():
 
     Re-recorded for the critic objective (progress + time-based exposure, issue 11):
     the objective's value and its terms changed; the choice (index 950, 1.7 m/s,
-    turning right) is the same one the old a H + b D + c V - e C made.
+    turning right) is the same one the old a H + b D + c V - e C made. Pinned
+    without the lookahead (``lookahead_m=0``, the objective the values were recorded
+    with; the lookahead has its own tests below).
     """
     pmap = make_map(60.0, 0.5, high=(slice(50, 70), slice(40, 80)), obstacles=[(40, 22, 2.0)])
-    d = plan(DwaState(20, 30, math.radians(80), 1.5, 0.1), pmap, (55, 30), DwaConfig())
+    cfg = DwaConfig(lookahead_m=0.0)
+    d = plan(DwaState(20, 30, math.radians(80), 1.5, 0.1), pmap, (55, 30), cfg)
     assert d.samples == 1000 and d.admissible == GOLDEN["admissible"]
     assert d.chosen_index == GOLDEN["index"]
     assert d.speed_m_s == pytest.approx(GOLDEN["speed"], abs=1e-9)
@@ -121,3 +130,42 @@ def test_budget_adapts_sample_count():
     n, changed = adapt_samples(400, elapsed_s=0.01, deadline_s=0.05)
     assert changed and n == 501
     assert adapt_samples(500, 0.03, 0.05) == (500, False)
+
+
+def test_lookahead_on_uniform_ground_is_the_priced_distance():
+    # Cost 0.1 everywhere: every continuation metre and the rest cost 1 + 20 * 0.1 = 3.
+    pmap = make_map(200.0, 0.5)
+    cfg = DwaConfig(lookahead_k=20.0)
+    state = DwaState(20.0, 30.0, 0.0, 2.0, 0.0)
+    v, w = sample_controls(dynamic_window(state, cfg), cfg.samples)
+    rolls = rollout(state, v, w, cfg)
+    goal = (150.0, 90.0)
+    togo, here = lookahead_togo(state, rolls, pmap, goal, cfg)
+    end = rolls.positions_ne_m[:, -1, :]
+    dist = np.hypot(goal[0] - end[:, 0], goal[1] - end[:, 1])
+    np.testing.assert_allclose(togo, 3.0 * dist, rtol=1e-5)
+    assert here == pytest.approx(3.0 * math.hypot(130.0, 60.0), rel=1e-5)
+
+
+def test_lookahead_turns_toward_a_gap_beyond_the_rollout_horizon():
+    # A band of cost 1 from north 45 to 60 m with a gap 16-28 m east of the line to
+    # the goal; the vehicle 25 m short of it, beyond what its 3 s rollouts reach.
+    pmap = band_map((45.0, 60.0), gap_east_m=(46.0, 58.0))
+    local = PlannerConfig(kind="semantic-dwa", recovery=RecoveryConfig(global_path=False)).local
+    state, goal = DwaState(20.0, 30.0, 0.0, 3.0, 0.0), (90.0, 30.0)
+    reach = local.max_speed_m_s * local.dt_s * local.horizon_steps
+    assert reach < 45.0 - state.north_m
+    seen = plan(state, pmap, goal, local, goal_ne_m=goal)
+    blind = plan(state, pmap, goal, replace(local, lookahead_m=0.0), goal_ne_m=goal)
+    # With the lookahead it turns east, toward the gap; without, it flies straight on.
+    assert seen.yawrate_rad_s > 0.1, seen.yawrate_rad_s
+    assert seen.trajectory_ne_m[-1, 1] > 31.0
+    assert abs(blind.yawrate_rad_s) < 0.05, blind.yawrate_rad_s
+    assert "progress" in seen.best[0].scores
+
+
+def test_only_semantic_dwa_alone_has_the_lookahead():
+    alone = RecoveryConfig(global_path=False)
+    assert PlannerConfig(kind="dwa", recovery=alone).local.lookahead_m == 0.0
+    assert PlannerConfig(kind="semantic-dwa", recovery=alone).local.lookahead_m > 0.0
+    assert PlannerConfig(kind="semantic-dwa").local.lookahead_m == 0.0

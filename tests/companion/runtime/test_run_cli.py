@@ -46,7 +46,7 @@ def run_cli(
             "inside no_fly[0]",
         ),
         ("goal: [20, 20]\nplanner: astar-magic", "planner", "must be one of"),
-        ("goal: [20, 20]\naltitude_m: -5", "altitude_m", "must be >= 2.0"),
+        ("goal: [20, 20]\naltitude_m: -5", "altitude_m", "greater than or equal to 2"),
         (f"goal: [20, 20]\naltitude_m: 45\n{FENCE}", "altitude_m", "above geofence.max_altitude_m"),
         ("goal: [20, 20]\nend_action: crash", "end_action", "must be one of"),
         ("goal: [20, 20]\nwaypionts: [[1, 1]]", "waypionts", "unknown key"),
