@@ -127,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--broker",
         default=None,
         help="mqtt://HOST[:PORT] or mqtts://HOST[:PORT]: missions and telemetry over MQTT "
-        "(credentials: config mqtt.username/password or COMPANION_MQTT_USERNAME/_PASSWORD)",
+        "(credentials: COMPANION_MQTT_USERNAME/_PASSWORD, e.g. from systemd's environment "
+        "file; config mqtt.username/password only where that file is private)",
     )
     run.add_argument("--vehicle-id", default=None, help="the <id> of companion/<id>/... topics")
     run.add_argument("--config", type=Path, default=None, help="application settings YAML")

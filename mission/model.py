@@ -378,7 +378,10 @@ class MissionFailsafe(BaseModel):
     model_config = _MODEL
 
     low_battery_pct: Number | None = Field(
-        default=None, ge=0.0, lt=100.0, description="return to launch at or below this charge, %"
+        default=None,
+        ge=0.0,
+        lt=100.0,
+        description="at or below this charge, %: the low_battery_action (rtl or land)",
     )
     camera_end_after_s: Number | None = Field(
         default=None, gt=0.0, le=600.0, description="no camera frame this long: the end action, s"

@@ -80,6 +80,14 @@ install_example "$here/systemd/config.yaml" "$conf_dir/config.yaml" 0644
 # before dropping privileges). config.yaml, mission.yaml and a CA file must stay
 # readable by the service's transient user (DynamicUser): 0644, no secrets.
 install_example "$here/systemd/companion.env" "$conf_dir/companion.env" 0600
+# An env file kept from an older install may still name COMPANION_MISSION, which the
+# unit no longer passes: say so, or the kept mission silently stops being flown.
+if grep -q '^COMPANION_MISSION=' "$conf_dir/companion.env" 2>/dev/null \
+    && ! grep -q '^COMPANION_EXTRA_ARGS=.*--mission' "$conf_dir/companion.env"; then
+    echo "warning: $conf_dir/companion.env sets COMPANION_MISSION, which the unit no" \
+         "longer reads: add '--mission FILE' to COMPANION_EXTRA_ARGS, or configure" \
+         "mqtt in config.yaml (README \"Running as a service\")" >&2
+fi
 if [ ! -e "$conf_dir/mission.yaml" ]; then
     echo "note: no $conf_dir/mission.yaml yet: put the site's mission there" \
          "(0644; or run missions over MQTT: README \"Running as a service\")"

@@ -12,14 +12,23 @@ if command -v systemd-analyze >/dev/null; then
     systemd-analyze security --offline=yes systemd/companion.service | tail -n 1
 fi
 set +e
-# Two workers: most integration tests wait on real-time mock vehicles rather than
-# compute. The whole-pipeline flights share one xdist group (tests/conftest.py), so
-# that no two of them compete for the cores and their setpoint deadlines.
-.venv/bin/python -m pytest -n "${PYTEST_WORKERS:-2}" --dist loadgroup --durations=15 "$@"
-rc=$?
+# Most tests wait on real-time mock vehicles rather than compute: two workers.
+# The whole-pipeline flights and CPU-bound simulations (marker `serial`, see
+# tests/conftest.py) then run alone, so that their 100 ms setpoint deadlines are
+# measured on a machine nothing else is competing for.
+.venv/bin/python -m pytest -n "${PYTEST_WORKERS:-2}" -m "not serial" --durations=10 "$@"
+rc_parallel=$?
+.venv/bin/python -m pytest -m serial --durations=10 "$@"
+rc_serial=$?
 set -e
-if [ "$rc" -eq 5 ]; then
+# 5 is "collected nothing": fine for one phase (a path given to only one), not both.
+if [ "$rc_parallel" -eq 5 ] && [ "$rc_serial" -eq 5 ]; then
     echo "pytest collected no tests" >&2
     exit 1
 fi
-exit "$rc"
+for rc in "$rc_parallel" "$rc_serial"; do
+    if [ "$rc" -ne 0 ] && [ "$rc" -ne 5 ]; then
+        exit "$rc"
+    fi
+done
+exit 0

@@ -40,15 +40,15 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
 
 
 # Flights that run the whole pipeline (segmentation in the loop, real-time setpoint
-# deadlines) and the CPU-bound simulations share one pytest-xdist group, so that
-# under `-n 2` no two of them run at once on this 2-core machine; everything else
-# is spread over the workers.
-_PIPELINE_MODULES = (
+# deadlines of 100 ms) and the CPU-bound simulations are marked `serial`:
+# scripts/test.sh runs everything else on two pytest-xdist workers first, then
+# these alone, one at a time, so that nothing else competes for this 2-core
+# machine while a flight holds its deadlines (on two workers a broker-outage
+# flight saw a 177 ms setpoint gap that it never shows alone: 54-62 ms).
+_SERIAL_MODULES = (
     "tests/simtools/test_demo.py",
     "tests/companion/runtime/test_flights.py",
     "tests/companion/mqtt/test_service_flight.py",
-    # CPU-bound (lockstep flights with segmentation, planner sweeps): kept off the
-    # other worker while a pipeline flight holds its deadlines.
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
 )
@@ -57,5 +57,5 @@ _PIPELINE_MODULES = (
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     root = config.rootpath
     for item in items:
-        if any(item.path == root / m for m in _PIPELINE_MODULES):
-            item.add_marker(pytest.mark.xdist_group("pipeline"))
+        if any(item.path == root / m for m in _SERIAL_MODULES):
+            item.add_marker(pytest.mark.serial)

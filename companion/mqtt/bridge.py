@@ -159,7 +159,9 @@ class MqttBridge:
                     log.info("mqtt: connected to %s", cfg.broker_url)
                     await self._session(client)
                     return  # stopped
-            except* aiomqtt.MqttError as group:
+            # OSError covers TLS (ssl.SSLError, an unreadable CA file): a broker we cannot
+            # reach, for whatever reason, must never take the flying mission down with it.
+            except* (aiomqtt.MqttError, OSError) as group:
                 log.warning("mqtt: %s; reconnecting in %.1f s", group.exceptions[0], backoff_s)
             finally:
                 self.connected = False

@@ -1119,6 +1119,9 @@ def validate_inputs(options: RunOptions) -> None:
         )
     if options.world is not None and not (options.world / "world.yaml").exists():
         raise ConfigError("--world", f"{options.world}: not a site-map folder (no world.yaml)")
+    ca_file = options.config.mqtt.ca_file
+    if ca_file is not None and not ca_file.is_file():
+        raise ConfigError("config.mqtt.ca_file", f"{ca_file}: no such file")
 
 
 __all__ = ["Application", "RunOptions", "RunResult", "run", "validate_inputs"]

@@ -114,6 +114,8 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
                 continue
             reply, _ = await rec.request("mission/upload", payload)
             got["invalid"].append((name, path, reply.payload))
+        got["invalid_done_s"] = time.monotonic()
+        got["state_after_invalid"] = rec.on("telemetry")[-1].payload["mission_state"]
         done = await rec.wait_for(
             "events",
             lambda s: (
@@ -171,6 +173,9 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
             continue
         assert ack["accepted"] is False, name
         assert path in [e["path"] for e in ack["errors"]], (name, ack)
+    # ... while the mission was still flying (so "untouched" below means something).
+    assert got["invalid_done_s"] < got["done_s"], (got["invalid_done_s"], got["done_s"])
+    assert got["state_after_invalid"] in ("transit", "end_action"), got["state_after_invalid"]
     assert got["without_replace"]["accepted"] is False
     assert [e["path"] for e in got["without_replace"]["errors"]] == ["replace"]
 
