@@ -22,6 +22,7 @@ from simtools.evaluation.suite import (
     Row,
     Site,
     draw_trajectories,
+    dwa_flights,
     fly_group,
     load_models,
     named_site,
@@ -454,11 +455,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
         models,
         log,
     )
-    ref = {
-        (r.site.name, r.result.setup.seed): r.result
-        for r in main
-        if r.result.setup.planner == "dwa"
-    }
+    ref = dwa_flights(main)
     no_prior = fly_group(
         "no-prior",
         default,
@@ -466,11 +463,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
         models,
         log,
     )
-    ref_none = {
-        (r.site.name, r.result.setup.seed): r.result
-        for r in no_prior
-        if r.result.setup.planner == "dwa"
-    }
+    ref_none = dwa_flights(no_prior)
     gate = fly_group(
         "gate",
         default,

@@ -114,6 +114,16 @@ class Row:
 Log = Callable[[str], None]
 
 
+def dwa_flights(rows: Sequence[Row]) -> dict[tuple[str, int], FlightResult]:
+    """The dwa flights of ``rows`` by (site name, seed): the ``dwa_reference`` of
+    :func:`fly_group` for another group flown over the same sites and seeds."""
+    return {
+        (r.site.name, r.result.setup.seed): r.result
+        for r in rows
+        if r.result.setup.planner == "dwa"
+    }
+
+
 def fly_group(
     group: str,
     sites: Sequence[Site],

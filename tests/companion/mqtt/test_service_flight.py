@@ -15,6 +15,7 @@ import itertools
 import json
 import math
 import time
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ import pytest
 from companion.runtime.config import MqttConfig
 from companion.runtime.flightlog import read_log
 from simtools.broker import Mosquitto
-from simtools.demo import FlightHandles, run_service
+from simtools.demo import FlightHandles, ServiceResult, run_service
 from tests.companion.mqtt.fake_systemd import fake_systemd
 from tests.companion.mqtt.helpers import (
     Recorder,
@@ -70,6 +71,29 @@ def telemetry_gaps(
         count += len(times) - 1
         duration += times[-1] - times[0]
     return largest, count / duration, count
+
+
+Operator = Callable[[FlightHandles, Mosquitto, Recorder], Coroutine[Any, Any, None]]
+
+
+async def fly_service(
+    tmp_path: Path, operator: Operator, settle_s: float = 0.0
+) -> tuple[ServiceResult, list[Seen]]:
+    """``companion run`` as a service (PX4 mock, its own mosquitto, a recorder on
+    ``companion/<id>/#``) while ``operator(handles, broker, recorder)`` drives it;
+    the run's result and every message seen ``settle_s`` after it ended."""
+    async with Mosquitto(tmp_path / "broker") as broker:
+        mqtt = MqttConfig(broker_url=broker.url, vehicle_id=VEHICLE)
+        async with recording(broker.host, broker.port, VEHICLE) as rec:
+            result = await run_service(
+                "px4",
+                tmp_path / "flight",
+                mqtt,
+                lambda handles: operator(handles, broker, rec),
+                config=fast_config(),
+            )
+            await asyncio.sleep(settle_s)
+            return result, list(rec.seen)
 
 
 async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
@@ -130,18 +154,7 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
         got["shutdown_s"] = time.monotonic()
 
     with fake_systemd(tmp_path, monkeypatch, 1_000_000) as systemd:
-        async with Mosquitto(tmp_path / "broker") as broker:
-            mqtt = MqttConfig(broker_url=broker.url, vehicle_id=VEHICLE)
-            async with recording(broker.host, broker.port, VEHICLE) as rec:
-                result = await run_service(
-                    "px4",
-                    tmp_path / "flight",
-                    mqtt,
-                    lambda handles: operator(handles, broker, rec),
-                    config=fast_config(),
-                )
-                await asyncio.sleep(0.5)
-                seen = list(rec.seen)
+        result, seen = await fly_service(tmp_path, operator, settle_s=0.5)
 
     # systemd: READY=1 once, before any mission; the mission's end sent no
     # STOPPING=1 (the service went back to idle, pinging); STOPPING=1 at shutdown.
@@ -284,17 +297,7 @@ async def test_pause_resume_and_a_replacement_in_the_air_through_the_operator_cl
             timeout_s=180.0,
         )
 
-    async with Mosquitto(tmp_path / "broker") as broker:
-        mqtt = MqttConfig(broker_url=broker.url, vehicle_id=VEHICLE)
-        async with recording(broker.host, broker.port, VEHICLE) as rec:
-            result = await run_service(
-                "px4",
-                tmp_path / "flight",
-                mqtt,
-                lambda handles: operator(handles, broker, rec),
-                config=fast_config(),
-            )
-            seen = list(rec.seen)
+    result, seen = await fly_service(tmp_path, operator)
 
     rc, out, err = got["upload"]
     assert rc == 0, (out, err)
