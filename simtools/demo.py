@@ -190,8 +190,17 @@ async def demo_broker(broker_url: str | None) -> AsyncIterator[tuple[str, Mosqui
 
 
 def demo_config() -> AppConfig:
-    """The shipped network trained on renders of the default worlds (the mock's camera)."""
-    return replace(AppConfig(), segmentation_weights=WEIGHTS_DIR / "canh-sim.onnx")
+    """The shipped network trained on renders of the default worlds (the mock's camera).
+
+    One segmentation thread: the mock vehicle and its camera share this machine, as
+    the autopilot would not, and a second ONNX Runtime thread buys nothing for this
+    network once spinning is off (14.0 vs 13.9 ms a frame, measured on 2 cores).
+    """
+    return replace(
+        AppConfig(),
+        segmentation_weights=WEIGHTS_DIR / "canh-sim.onnx",
+        segmentation_threads=1,
+    )
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,11 @@
 (``udpin``); :meth:`UdpRelay.cut` drops everything both ways for a while, as a
 radio fade would. It also notes every SET_POSITION_TARGET_LOCAL_NED (time and content) on its
 way to the vehicle, so a test can read
-the setpoint stream as the vehicle's socket sees it (the relay runs in its own
-thread and loop, on the same host: it adds microseconds, not milliseconds).
+the setpoint stream as the vehicle's socket sees it. The relay runs in its own
+thread and loop but in the test's process, beside the companion: it adds
+microseconds, but a stall of that whole process (a CPU starved by its
+neighbours) delays the relay's notes too, so a gap seen here can belong to the
+companion's process as well as to the link.
 
 :class:`TcpRelay` forwards a TCP service (the camera's HTTP stream);
 :meth:`TcpRelay.stop` closes it, as a camera that died would.

@@ -78,6 +78,9 @@ class Segmenter:
         options = ort.SessionOptions()
         options.intra_op_num_threads = self.threads
         options.inter_op_num_threads = 1
+        # Spinning pool threads burn a core between inferences, and on a companion
+        # board that core belongs to the setpoint stream and the planner.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self._session = ort.InferenceSession(
                 str(path), options, providers=["CPUExecutionProvider"]

@@ -324,25 +324,37 @@ def lookahead_togo(
     dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
     yaw = np.concatenate([rolls.yaw_rad[:, -1], [state.yaw_rad]])
     toward = to_goal / np.maximum(dist, 1e-9)[:, None]
-    along = np.column_stack([np.cos(yaw), np.sin(yaw)])
-    u = np.stack([toward, along], axis=1)  # (N + 1, 2 continuations, 2)
+    # (N + 1, 2 continuations): toward the goal, along the final heading.
+    un = np.column_stack([toward[:, 0], np.cos(yaw)])
+    ue = np.column_stack([toward[:, 1], np.sin(yaw)])
     step = cfg.lookahead_step_m
     m = max(1, math.ceil(cfg.lookahead_m / step))
     s = step * (np.arange(m) + 0.5)
-    length = np.minimum(dist, cfg.lookahead_m)[:, None] * np.ones(u.shape[1])  # (N + 1, C)
-    pts = ends[:, None, None, :] + s[None, None, :, None] * u[:, :, None, :]
-    clear, cost = sample_clearance_cost(pmap, pts[..., 0], pts[..., 1])
+    length = np.minimum(dist, cfg.lookahead_m)[:, None] * np.ones(2)  # (N + 1, C)
+    # North and east apart, each contiguous: this runs every cycle on 60 000 points.
+    pn = ends[:, 0, None, None] + un[:, :, None] * s
+    pe = ends[:, 1, None, None] + ue[:, :, None] * s
+    clear, cost = sample_clearance_cost(pmap, pn, pe)
     price = np.where(clear < pmap.inflation_m, np.float32(cfg.lookahead_blocked_cost), cost)
-    near = np.hypot(pts[..., 0] - g[0], pts[..., 1] - g[1]) < cfg.goal_exempt_m
-    price = np.where(near, np.float32(0.0), price)
-    inside = s[None, None, :] < length[:, :, None]
-    metres = np.where(inside, step * (1.0 + cfg.lookahead_k * price), 0.0).sum(axis=2)
+    # The goal's exemption and the continuation's length only mask anything near
+    # the goal; in transit (every end farther than the rays reach) both are skipped.
+    if float(dist.min()) - s[-1] < cfg.goal_exempt_m:
+        near = np.hypot(pn - g[0], pe - g[1]) < cfg.goal_exempt_m
+        price = np.where(near, np.float32(0.0), price)
+    if float(length.min()) > s[-1]:
+        metres = np.full(length.shape, step * m) + (step * cfg.lookahead_k) * price.sum(axis=2)
+        counted = np.full(length.shape, step * m)
+    else:
+        inside = s < length[:, :, None]
+        priced = np.where(inside, price, np.float32(0.0)).sum(axis=2)
+        counted = step * np.count_nonzero(inside, axis=2)
+        metres = counted + (step * cfg.lookahead_k) * priced
     # Scaled to the continuation's exact length: on free ground the measure is the
     # distance to the goal, whatever the sample spacing.
-    counted = step * np.count_nonzero(inside, axis=2)
     metres *= length / np.maximum(counted, 1e-9)
-    stop = ends[:, None, :] + length[:, :, None] * u
-    rest = _floor(price, cfg) * np.hypot(g[0] - stop[..., 0], g[1] - stop[..., 1])
+    stop_n = ends[:, 0, None] + length * un
+    stop_e = ends[:, 1, None] + length * ue
+    rest = _floor(price, cfg) * np.hypot(g[0] - stop_n, g[1] - stop_e)
     togo = (metres + rest).min(axis=1)
     return np.asarray(togo[:-1], dtype=np.float64), float(togo[-1])
 
