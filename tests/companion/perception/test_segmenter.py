@@ -61,6 +61,16 @@ def test_onnx_runtime_matches_torch(weights: Path, tmp_path: Path) -> None:
     assert np.mean(torch_seg(frame) == onnx_seg(frame)) > 0.999
 
 
+def test_onnx_pool_threads_sleep_between_inferences(weights: Path, tmp_path: Path) -> None:
+    # Spinning pool threads took a 2-core machine's CPU from the setpoint stream
+    # (setpoint gaps of 86-129 ms with spinning against 59-83 ms without, measured).
+    onnx_path = tmp_path / "canh.onnx"
+    export_onnx(weights, onnx_path)
+    options = Segmenter(onnx_path, "onnx", threads=2)._session.get_session_options()
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert options.intra_op_num_threads == 2
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", sorted(REGISTRY))
 def test_every_network_exports_to_onnx_within_tolerance(arch: str, tmp_path: Path) -> None:
