@@ -7,7 +7,8 @@ setpoint_rate_hz: 20.0        # velocity setpoints to the autopilot (>= 5 Hz)
 planner_rate_hz: 10.0         # planning cycles
 segmentation_backend: onnx    # onnx (the runtime) or torch (needs torch)
 segmentation_threads: 2       # intra-op threads of ONNX Runtime (they sleep, never spin,
-                              # between frames); on a 2-core board 1 costs no latency
+                              # between frames); on 2 x86 cores 1 thread was as fast
+                              # for canh-sim (13.9 vs 14.0 ms); measure on your board
 gate: learned                 # learned (the keyframe gate) or always
 # segmentation_weights and gate_weights default to the files shipped in the
 # package (companion/data/weights); set absolute paths to use others:

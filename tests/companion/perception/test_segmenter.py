@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -63,12 +64,27 @@ def test_onnx_runtime_matches_torch(weights: Path, tmp_path: Path) -> None:
 
 def test_onnx_pool_threads_sleep_between_inferences(weights: Path, tmp_path: Path) -> None:
     # Spinning pool threads took a 2-core machine's CPU from the setpoint stream
-    # (setpoint gaps of 86-129 ms with spinning against 59-83 ms without, measured).
+    # (largest setpoint gap at the vehicle 87-127 ms in 3 of 5 loaded runs with spinning,
+    # 59-83 ms in 6 of 6 without).
     onnx_path = tmp_path / "canh.onnx"
     export_onnx(weights, onnx_path)
-    options = Segmenter(onnx_path, "onnx", threads=2)._session.get_session_options()
+    segmenter = Segmenter(onnx_path, "onnx", threads=2)
+    options = segmenter._session.get_session_options()
     assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
     assert options.intra_op_num_threads == 2
+    # ONNX Runtime takes any key silently, so also what it does: the process's CPU
+    # time while it sleeps between frames. Spinning threads burn most of that idle
+    # time (about 30 ms of each 50 ms here); sleeping ones almost none. Load on the
+    # machine can only lower the figure, never raise it.
+    x = segmenter.preprocess(np.zeros((240, 320, 3), np.uint8))
+    idle_s, cpu_s = 0.0, 0.0
+    for _ in range(10):
+        segmenter.logits(x)
+        c0, t0 = time.process_time(), time.perf_counter()
+        time.sleep(0.05)
+        cpu_s += time.process_time() - c0
+        idle_s += time.perf_counter() - t0
+    assert cpu_s < 0.2 * idle_s, (cpu_s, idle_s)
 
 
 @pytest.mark.slow
