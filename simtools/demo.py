@@ -194,7 +194,8 @@ def demo_config() -> AppConfig:
 
     One segmentation thread: the mock vehicle and its camera share this machine, as
     the autopilot would not, and a second ONNX Runtime thread buys nothing for this
-    network once spinning is off (14.0 vs 13.9 ms a frame, measured on 2 cores).
+    network once spinning is off (two threads 14.0 ms, one 13.9 ms a 256x384 frame,
+    measured on 2 cores).
     """
     return replace(
         AppConfig(),

@@ -337,7 +337,8 @@ def lookahead_togo(
     clear, cost = sample_clearance_cost(pmap, pn, pe)
     price = np.where(clear < pmap.inflation_m, np.float32(cfg.lookahead_blocked_cost), cost)
     # The goal's exemption and the continuation's length only mask anything near
-    # the goal; in transit (every end farther than the rays reach) both are skipped.
+    # the goal: each is skipped when no ray can reach into it (every end farther
+    # from the goal than the last sample, plus the exemption radius for the first).
     if float(dist.min()) - s[-1] < cfg.goal_exempt_m:
         near = np.hypot(pn - g[0], pe - g[1]) < cfg.goal_exempt_m
         price = np.where(near, np.float32(0.0), price)
