@@ -343,8 +343,8 @@ def lookahead_togo(
         near = np.hypot(pn - g[0], pe - g[1]) < cfg.goal_exempt_m
         price = np.where(near, np.float32(0.0), price)
     if float(length.min()) > s[-1]:
-        metres = np.full(length.shape, step * m) + (step * cfg.lookahead_k) * price.sum(axis=2)
         counted = np.full(length.shape, step * m)
+        metres = counted + (step * cfg.lookahead_k) * price.sum(axis=2)
     else:
         inside = s < length[:, :, None]
         priced = np.where(inside, price, np.float32(0.0)).sum(axis=2)

@@ -41,6 +41,13 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return save_untrained("canh", tmp_path_factory.mktemp("w") / "canh.pt", (64, 96))
 
 
+@pytest.fixture(scope="module")
+def onnx_weights(weights: Path) -> Path:
+    path = weights.with_suffix(".onnx")
+    export_onnx(weights, path)
+    return path
+
+
 @pytest.mark.parametrize("hw", [(480, 640), (101, 77), (1000, 1500)])
 def test_mask_has_the_frame_size(weights: Path, hw: tuple[int, int]) -> None:
     frame = np.random.default_rng(0).integers(0, 256, (*hw, 3), dtype=np.uint8)
@@ -48,11 +55,9 @@ def test_mask_has_the_frame_size(weights: Path, hw: tuple[int, int]) -> None:
     assert mask.shape == hw and mask.dtype == np.uint8 and int(mask.max()) < NUM_CLASSES
 
 
-def test_onnx_runtime_matches_torch(weights: Path, tmp_path: Path) -> None:
-    onnx_path = tmp_path / "canh.onnx"
-    export_onnx(weights, onnx_path)
+def test_onnx_runtime_matches_torch(weights: Path, onnx_weights: Path) -> None:
     torch_seg = Segmenter(weights, "torch", threads=1)
-    onnx_seg = Segmenter(onnx_path, "onnx", threads=1)
+    onnx_seg = Segmenter(onnx_weights, "onnx", threads=1)
     assert onnx_seg.info == torch_seg.info
     frame = np.random.default_rng(1).integers(0, 256, (240, 320, 3), dtype=np.uint8)
     x = torch_seg.preprocess(frame)
@@ -62,13 +67,11 @@ def test_onnx_runtime_matches_torch(weights: Path, tmp_path: Path) -> None:
     assert np.mean(torch_seg(frame) == onnx_seg(frame)) > 0.999
 
 
-def test_onnx_pool_threads_sleep_between_inferences(weights: Path, tmp_path: Path) -> None:
+def test_onnx_pool_threads_sleep_between_inferences(onnx_weights: Path) -> None:
     # Spinning pool threads took a 2-core machine's CPU from the setpoint stream
     # (largest setpoint gap at the vehicle 87-127 ms in 3 of 5 loaded runs with spinning,
     # 59-83 ms in 6 of 6 without).
-    onnx_path = tmp_path / "canh.onnx"
-    export_onnx(weights, onnx_path)
-    segmenter = Segmenter(onnx_path, "onnx", threads=2)
+    segmenter = Segmenter(onnx_weights, "onnx", threads=2)
     options = segmenter._session.get_session_options()
     assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
     assert options.intra_op_num_threads == 2
