@@ -52,7 +52,7 @@ def vehicle() -> Iterator[socket.socket]:
 
 def heartbeat() -> bytes:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    return mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav)
+    return bytes(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav))
 
 
 def start_sender(companion_port: int, count: int) -> subprocess.Popen[str]:
