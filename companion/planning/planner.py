@@ -27,7 +27,11 @@ gets a short look only. Recovery levels:
      (the crossing is what the path wants: no point in looking again);
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
-     (:attr:`PlannerOutput.stuck` is set while it does).
+     (:attr:`PlannerOutput.stuck` is set while it does). Without a global path,
+     the second and later back-offs of one recovery are detours instead
+     (:func:`detour_point`: round what blocks the straight line, as a bug
+     algorithm follows an edge), since backing off along the trail only leads
+     back into the same local minimum of the distance to the goal.
 With ``RecoveryConfig.global_path`` False ("semantic-dwa alone": no global
 search at any point), semantic-dwa recovers without a global path: level 1
 (and 2) fly straight to the goal with the exposure critic off, progress as
@@ -45,7 +49,8 @@ While recovering slowly (below ``spin_below_m_s``), the vehicle first turns
 in place toward where the path leaves (a spin): a slow vehicle's rollouts are
 too short to see past a ridge of the field, e.g. the nearest way off a road
 that lies to its side, and one that dawdled faces the way it came, not the
-path's way.
+path's way. A spin holds the stall clock for the first ``stuck_after_s`` of a
+level only (a spin that never lines up must not hide a stall).
 A recovery ends once the vehicle has made ``exit_progress_m`` along the field
 *and* stands on ground cheaper than ``exit_cost``, with no crossing of costly
 ground next on the path (ending it in the middle of, or just before, a water
@@ -74,9 +79,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 
 from companion.errors import ConfigError
-from companion.planning.costmap import PlanningMap, map_changed_fraction, sample
+from companion.planning.costmap import (
+    PlanningMap,
+    map_changed_fraction,
+    sample,
+    sample_clearance_cost,
+)
 from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaResult, DwaState, adapt_samples, plan
 from companion.planning.global_planner import (
@@ -120,6 +131,13 @@ class RecoveryConfig:
         global_path: recoveries of the kinds that fly without a global path plan one
             (levels 1 and 2 follow it); False keeps them local: level 1 commits
             straight to the goal with the exposure critic off, no path, no field.
+        detour_m, detour_angles_rad, detours_max: without a global path, a back-off
+            after the first in one recovery is a detour instead (:func:`detour_point`):
+            toward the end of a straight ray this long (metres), free of the inflated
+            zone, at the first of these angles from the goal's bearing (radians) whose
+            end sees farther toward the goal. A detour that ends with the goal still
+            out of sight goes straight on into the next; the first ``detours_max`` of
+            a recovery keep to the left, the next as many to the right.
         path_margin_m: semantic-dwa's recovery path keeps this far off costly ground
             (``GlobalConfig.cost_margin_m`` for its search): it joins the path from
             where it dawdled, with its own momentum, and tracks it less closely than
@@ -141,6 +159,9 @@ class RecoveryConfig:
     back_off_m: float = 5.0
     path_margin_m: float = 1.0
     global_path: bool = True
+    detour_m: float = 12.0
+    detours_max: int = 8
+    detour_angles_rad: tuple[float, ...] = tuple(math.radians(a) for a in (45.0, 90.0, 135.0))
 
     def __post_init__(self) -> None:
         if not 0 <= self.slow_below < 1 or not self.slow_after_s > 0:
@@ -208,7 +229,9 @@ class PlannerState:
     ``recoveries`` how many have started. ``slow_since_s``: since when the local
     planner has dawdled (None: it does not). ``trail``: recent (time s, north m,
     east m), one every half second; ``back_off_to``/``back_off_since_s``: level 3's
-    target and start; ``back_offs`` how many level 3 has flown.
+    target and start; ``back_offs`` how many level 3 has flown,
+    ``recovery_back_offs`` how many in the current recovery; ``level_since_s`` when
+    the current recovery level began (s).
     """
 
     path: GlobalPath | None = None
@@ -227,6 +250,8 @@ class PlannerState:
     back_off_to: tuple[float, float] | None = None
     back_off_since_s: float | None = None
     back_offs: int = 0
+    recovery_back_offs: int = 0
+    level_since_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -313,6 +338,73 @@ def _back_off_point(
         if math.hypot(n - here[0], e - here[1]) >= back_off_m:
             return n, e
     return (trail[0][1], trail[0][2]) if trail else here
+
+
+def _free_run_m(
+    pmap: PlanningMap,
+    here: tuple[float, float],
+    bearing_rad: npt.NDArray[np.float64],
+    reach_m: float,
+) -> npt.NDArray[np.float64]:
+    """How far (metres, up to ``reach_m``) straight rays from here at these bearings
+    stay out of the inflated zone and on the map."""
+    step = 0.5
+    s = step * np.arange(1, math.ceil(reach_m / step) + 1)
+    pn = here[0] + np.cos(bearing_rad)[:, None] * s
+    pe = here[1] + np.sin(bearing_rad)[:, None] * s
+    clear, _ = sample_clearance_cost(pmap, pn, pe)
+    blocked = clear < pmap.inflation_m
+    first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), len(s))
+    return np.asarray(step * first, dtype=np.float64)
+
+
+def detour_point(
+    pmap: PlanningMap,
+    here: tuple[float, float],
+    goal: tuple[float, float],
+    side: int,
+    cfg: RecoveryConfig,
+) -> tuple[float, float] | None:
+    """A way round what blocks the straight line to the goal, without a search.
+
+    Rays of ``detour_m`` at ``detour_angles_rad`` from the goal's bearing, to the
+    left (``side`` +1, anticlockwise seen from above with north up and east right)
+    or right (-1); the first that is free of the inflated zone all along and from
+    whose end the straight line toward the goal runs free farther than from here
+    (as a bug algorithm follows an obstacle's edge). Its end, metres; None when no
+    ray qualifies (then the back-off follows the trail).
+    """
+    dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
+    bearing = math.atan2(goal[1] - here[1], goal[0] - here[0])
+    reach = min(dist, cfg.detour_m)
+    angles = bearing - side * np.asarray(cfg.detour_angles_rad)
+    free = _free_run_m(pmap, here, angles, reach)
+    seen_here = float(_free_run_m(pmap, here, np.array([bearing]), dist)[0])
+    along: tuple[float, float] | None = None
+    for angle, run in zip(angles, free, strict=True):
+        if run < reach:
+            continue
+        end = (here[0] + reach * math.cos(angle), here[1] + reach * math.sin(angle))
+        to_goal = math.hypot(goal[0] - end[0], goal[1] - end[1])
+        toward = math.atan2(goal[1] - end[1], goal[0] - end[0])
+        seen = float(_free_run_m(pmap, end, np.array([toward]), to_goal)[0])
+        if seen >= to_goal or seen > seen_here + cfg.detour_m:
+            return end
+        along = along or end  # no view yet: on along the edge, the next detour goes on
+    return along
+
+
+def _detour_side(index: int, cfg: RecoveryConfig) -> int:
+    """The side of a recovery's ``index``-th detour (0-based): left (+1) for the first
+    ``detours_max``, then right (-1) for as many, and so on."""
+    return 1 if (index // cfg.detours_max) % 2 == 0 else -1
+
+
+def line_blocked(pmap: PlanningMap, here: tuple[float, float], goal: tuple[float, float]) -> bool:
+    """Whether the straight line to the goal enters the inflated zone."""
+    dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
+    bearing = math.atan2(goal[1] - here[1], goal[0] - here[0])
+    return float(_free_run_m(pmap, here, np.array([bearing]), dist)[0]) < dist
 
 
 def _rotate_toward(
@@ -438,8 +530,11 @@ def step(
         best = togo  # a new measure: its values are not comparable; the clock runs on
     elif togo < best - rec.progress_m:
         best, best_s = togo, now
-    if spinning:
-        best_s = now  # turning toward the path is the recovery at work, not a stall
+    if spinning and now - state.level_since_s < rec.stuck_after_s:
+        # Turning toward the path is the recovery at work, not a stall, for as long
+        # as a turn takes: a spin that never lines up (the path's next point flips
+        # about the spin threshold) must not hide a stall for good.
+        best_s = now
     stuck = now - best_s > rec.stuck_after_s
     # Dawdling: the semantic kinds' exposure critic makes waiting free (module docstring).
     slow_since = None
@@ -458,6 +553,7 @@ def step(
         trail = (*(p for p in trail if now - p[0] <= TRAIL_KEEP_S), (now, here[0], here[1]))
     entry = state.recovery_entry_togo
     next_level, recoveries, back_offs = level, state.recoveries, state.back_offs
+    in_recovery = state.recovery_back_offs if level >= 1 else 0
     back_off_since = state.back_off_since_s
     if level >= 1 and entry is None:
         entry = togo
@@ -470,15 +566,42 @@ def step(
             next_level = 2
         else:  # still stuck with the crossing committed: back off along the trail
             next_level, back_offs = 3, back_offs + 1
-            back_off_to = _back_off_point(trail, here, rec.back_off_m)
+            back_off_to = None
+            if active is None and in_recovery >= 1:
+                # Without a path, a second back-off in one recovery means the straight
+                # line is blocked (a local minimum behind a building): go round it.
+                side = _detour_side(in_recovery - 1, rec)
+                back_off_to = detour_point(inputs.pmap, here, goal, side, rec)
+            in_recovery += 1
+            if back_off_to is None:
+                back_off_to = _back_off_point(trail, here, rec.back_off_m)
             back_off_since = now
         best_s, entry = now, None
     elif level == 3:
         assert back_off_to is not None
         arrived = math.hypot(back_off_to[0] - here[0], back_off_to[1] - here[1]) < 1.5
-        if arrived or back_off_since is None or now - back_off_since > rec.stuck_after_s:
+        # A detour turns away from what blocks it first, then flies detour_m.
+        allowed_s = rec.stuck_after_s + (
+            rec.detour_m / local.max_speed_m_s + math.pi / local.max_yawrate_rad_s
+            if in_recovery >= 2
+            else 0.0
+        )
+        if arrived or back_off_since is None or now - back_off_since > allowed_s:
             next_level, back_off_to, back_off_since = 2, None, None
             best_s, entry = now, None
+            if (
+                arrived
+                and active is None
+                and 2 <= in_recovery <= 2 * rec.detours_max
+                and line_blocked(inputs.pmap, here, goal)
+            ):
+                # A detour ended with the goal still out of sight: on along the edge,
+                # the same side, as a bug algorithm does, not back into the minimum.
+                side = _detour_side(in_recovery - 1, rec)
+                back_off_to = detour_point(inputs.pmap, here, goal, side, rec)
+                if back_off_to is not None:
+                    next_level, back_off_since = 3, now
+                    in_recovery += 1
     elif level >= 1 and entry is not None and entry - togo >= rec.exit_progress_m:
         ground = float(sample(inputs.pmap.grid, inputs.pmap.cost, here[0], here[1], 1.0))
         crossing = path is not None and path.found and _costly_ahead(path, here, inputs.pmap, rec)
@@ -511,6 +634,8 @@ def step(
         back_off_to=back_off_to,
         back_off_since_s=back_off_since,
         back_offs=back_offs,
+        recovery_back_offs=in_recovery if next_level >= 1 else 0,
+        level_since_s=now if next_level != state.recovery_level else state.level_since_s,
     )
     return PlannerOutput(
         new_state,

@@ -52,16 +52,18 @@ def test_budget_times_the_local_planner_only(monkeypatch: pytest.MonkeyPatch):
     assert out.state.samples is not None and out.state.samples >= cfg.dwa.samples
 
 
-def _hold(kind: str, seconds: float, maps=None, state=None, start_s: float = 0.0):
-    """Cycles of a vehicle that never moves (hovering at (10, 50) facing the goal at
-    (90, 50)), every 0.1 s; ``maps`` cycles through the maps given, one per cycle.
-    Returns the outputs."""
+def _hold(
+    kind: str, seconds: float, maps=None, state=None, start_s: float = 0.0, yaw_rad: float = 0.0
+):
+    """Cycles of a vehicle that never moves (hovering at (10, 50), by default facing
+    the goal at (90, 50)), every 0.1 s; ``maps`` cycles through the maps given, one
+    per cycle. Returns the outputs."""
     maps = maps or [make_map(100.0, 0.5)]
     cfg = PlannerConfig(kind=kind, adapt_budget=False)
     state = state or PlannerState()
     outs = []
     for k in range(round(seconds / 0.1)):
-        vehicle = DwaState(10.0, 50.0, 0.0, 0.0)
+        vehicle = DwaState(10.0, 50.0, yaw_rad, 0.0)
         inputs = PlannerInputs(vehicle, maps[k % len(maps)], (90.0, 50.0), start_s + 0.1 * k)
         out = step(state, inputs, cfg)
         state = out.state
@@ -149,3 +151,54 @@ def test_a_local_recovery_plans_no_global_path(monkeypatch: pytest.MonkeyPatch):
     f = fly(pmap, pmap.cost > 0.5, (10.0, 30.0), (90.0, 30.0), cfg, max_time_s=150.0)
     assert f.reached and f.recoveries >= 1
     assert f.longest_hover_s < 2.0, f.longest_hover_s
+
+
+def _wall_map(width_m: float, depth_m: float = 0.0):
+    """A wall of posts (radius 1.5 m, every 2 m) across north 50, ``width_m`` wide about
+    east 40, with arms ``depth_m`` long back toward the south (a U open to the start)."""
+    west, east = 40.0 - width_m / 2, 40.0 + width_m / 2
+    posts = [(50.0, west + e, 1.5) for e in np.arange(0.0, width_m + 1.0, 2.0)]
+    posts += [(50.0 - d, x, 1.5) for d in np.arange(2.0, depth_m + 1.0, 2.0) for x in (west, east)]
+    return make_map(obstacles=posts)
+
+
+def test_a_detour_follows_the_wall_and_comes_into_view_of_the_goal():
+    pmap = _wall_map(30.0)
+    rec = RecoveryConfig(global_path=False)
+    here, goal = (47.0, 40.0), (90.0, 40.0)  # against the wall's middle, the goal behind it
+    assert planner_mod.line_blocked(pmap, here, goal)
+    left = planner_mod.detour_point(pmap, here, goal, 1, rec)
+    right = planner_mod.detour_point(pmap, here, goal, -1, rec)
+    assert left is not None and right is not None
+    # Along the wall, each to its own side (left of the goal's bearing is west).
+    assert left[1] < here[1] - 8.0 and right[1] > here[1] + 8.0
+    assert abs(left[0] - here[0]) < 2.0 and abs(right[0] - here[0]) < 2.0
+    # Past the wall's end the next detour turns toward the goal, which it then sees.
+    beyond = planner_mod.detour_point(pmap, (46.0, 22.0), goal, 1, rec)
+    assert beyond is not None and not planner_mod.line_blocked(pmap, beyond, goal)
+
+
+@pytest.mark.parametrize(("width_m", "depth_m"), [(30.0, 0.0), (40.0, 0.0), (20.0, 8.0)])
+def test_a_local_recovery_goes_round_a_wall_across_the_line(width_m: float, depth_m: float):
+    # semantic-dwa alone against a wall square to the line to the goal: the distance
+    # to the goal has a local minimum at the wall, the trail leads back into it, and
+    # only a way round along the wall gets the vehicle to the goal (held-out world
+    # 127 has such a building).
+    pmap = _wall_map(width_m, depth_m)
+    cfg = PlannerConfig(kind="semantic-dwa", recovery=RecoveryConfig(global_path=False))
+    f = fly(pmap, pmap.cost > 0.5, (10.0, 40.0), (90.0, 40.0), cfg, max_time_s=150.0)
+    assert f.reached, f.positions_ne_m[-1]
+
+
+def test_a_spin_that_never_lines_up_does_not_hide_a_stall():
+    # A recovering vehicle that faces away from its path and never turns (held so):
+    # every cycle spins toward the path. The spin holds the stall clock for the first
+    # stuck_after_s of a level only, so the levels still climb to a back-off: each
+    # level lasts that hold plus stuck_after_s without progress.
+    rec = PlannerConfig().recovery
+    outs = _hold("dwa", 6.0 * rec.stuck_after_s, yaw_rad=np.pi)
+    spun = [o for o in outs if o.recovery_level == 1 and o.decision.speed_m_s == 0.0]
+    assert len(spun) > 10, "it never spun"
+    t1, t2, t3 = (_first_time(outs, n) for n in (1, 2, 3))
+    assert t2 - t1 == pytest.approx(2.0 * rec.stuck_after_s, abs=0.25)
+    assert t3 - t2 == pytest.approx(2.0 * rec.stuck_after_s, abs=0.25)
