@@ -90,8 +90,11 @@ class UdpRelay:
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._final: list[RelayedSetpoint] | None = None
+        self._broken: str | None = None
 
     def start(self) -> UdpRelay:
+        """Start the relay process; raises RelayError if it does not come up (its
+        reason, e.g. a port already taken, in the message)."""
         ctx = multiprocessing.get_context("spawn")
         parent, child = ctx.Pipe()
         self._process = ctx.Process(
@@ -100,48 +103,73 @@ class UdpRelay:
             name="udp-relay",
             daemon=True,
         )
+        self._final, self._broken = None, None
         self._process.start()
         child.close()
         self._conn = parent
-        if not parent.poll(_START_TIMEOUT_S) or parent.recv() != "ready":
-            self.close()
-            raise RuntimeError(f"UDP relay on :{self.vehicle_port} did not start")
+        try:
+            reply = parent.recv() if parent.poll(_ANSWER_TIMEOUT_S) else "no answer"
+        except (EOFError, OSError) as exc:
+            reply = f"exited ({exc!r})"
+        if reply != "ready":
+            self._broken = f"did not start: {reply}"
+            self._stop_process()
+            raise RelayError(f"UDP relay on :{self.vehicle_port} {self._broken}")
         return self
 
-    def _ask(self, *request: object) -> Any:
+    def _ask(self, request: str) -> list[RelayedSetpoint]:
+        """The relay's setpoints so far, answering ``request`` ("setpoints" or "close").
+        A relay that failed once stays failed: a late answer would be read as the
+        next one's."""
+        if self._broken is not None:
+            raise RelayError(f"UDP relay on :{self.vehicle_port} {self._broken}")
         if self._conn is None:
-            raise RuntimeError("the UDP relay is not running")
-        self._conn.send(request)
-        if not self._conn.poll(_START_TIMEOUT_S):
-            raise RuntimeError(f"the UDP relay did not answer {request[0]!r}")
-        return self._conn.recv()
+            raise RelayError("the UDP relay is not running")
+        try:
+            self._conn.send((request,))
+            if not self._conn.poll(_ANSWER_TIMEOUT_S):
+                raise TimeoutError(f"no answer to {request!r} in {_ANSWER_TIMEOUT_S} s")
+            reply = self._conn.recv()
+            if not isinstance(reply, list):  # the relay's last word: why it died
+                raise OSError(f"the relay process failed: {reply}")
+            return reply
+        except (OSError, EOFError, TimeoutError) as exc:
+            self._broken = f"failed: {exc!r}"
+            raise RelayError(f"UDP relay on :{self.vehicle_port} {self._broken}") from exc
 
     def cut(self, duration_s: float) -> None:
-        """Drop every datagram both ways for ``duration_s`` from now."""
-        self._ask("cut", time.monotonic() + duration_s)
+        """Drop every datagram both ways for ``duration_s`` from now. Returns at once
+        (the end time travels, not the duration): a flight's event loop calls it."""
+        if self._conn is None or self._broken is not None:
+            raise RelayError(f"UDP relay on :{self.vehicle_port} is not running")
+        self._conn.send(("cut", time.monotonic() + duration_s))
 
     @property
     def setpoints(self) -> list[RelayedSetpoint]:
         """Every SET_POSITION_TARGET_LOCAL_NED that went on to the vehicle so far
-        (after :meth:`close`: all of them)."""
+        (after :meth:`close`: all of them). Raises RelayError if the relay failed,
+        rather than answer an empty list."""
         if self._final is not None:
             return list(self._final)
-        return list(self._ask("setpoints"))
+        return self._ask("setpoints")
 
     def close(self) -> None:
+        """Stop the relay, keeping its setpoints (:attr:`setpoints`). Idempotent."""
         if self._process is None:
             return
-        with contextlib.suppress(RuntimeError, OSError, EOFError):
-            self._final = list(self._ask("close"))
-        self._process.join(5.0)
-        if self._process.is_alive():
-            self._process.kill()
+        with contextlib.suppress(RelayError):
+            self._final = self._ask("close")
+        self._stop_process()
+
+    def _stop_process(self) -> None:
+        if self._process is not None:
             self._process.join(5.0)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join(5.0)
         if self._conn is not None:
             self._conn.close()
         self._process, self._conn = None, None
-        if self._final is None:
-            self._final = []
 
     def __enter__(self) -> UdpRelay:
         return self.start()
@@ -150,12 +178,22 @@ class UdpRelay:
         self.close()
 
 
-_START_TIMEOUT_S = 10.0
+class RelayError(RuntimeError):
+    """The UDP relay process did not start, answer or report (the message says why)."""
+
+
+_ANSWER_TIMEOUT_S = 10.0
 
 
 def _relay_main(vehicle_port: int, companion_port: int, conn: Connection) -> None:
-    """The relay process: forward datagrams, note setpoints, answer the pipe."""
-    asyncio.run(_relay(vehicle_port, companion_port, conn))
+    """The relay process: forward datagrams, note setpoints, answer the pipe. A
+    failure to start (a port taken) is sent to the parent before it exits."""
+    try:
+        asyncio.run(_relay(vehicle_port, companion_port, conn))
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            conn.send(f"error: {exc!r}")
+        raise
 
 
 def _note(parser: mavlink.MAVLink, data: bytes, out: list[RelayedSetpoint]) -> None:
@@ -217,13 +255,11 @@ async def _relay(vehicle_port: int, companion_port: int, conn: Connection) -> No
         else:
             conn_ok = True
         kind = request[0]
-        if kind == "cut":
+        if kind == "cut":  # no answer: the parent does not wait for one
             cut_until = float(request[1])
-            reply: object = None
-        else:
-            reply = setpoints
+            return
         if conn_ok:
-            conn.send(reply)
+            conn.send(setpoints)
         if kind == "close" and not done.done():
             done.set_result(None)
 

@@ -27,9 +27,10 @@ gets a short look only. Recovery levels:
      (the crossing is what the path wants: no point in looking again);
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
-     (:attr:`PlannerOutput.stuck` is set while it does). Without a global path,
-     the second and later back-offs of one recovery are detours instead
-     (:func:`detour_point`: round what blocks the straight line, as a bug
+     (:attr:`PlannerOutput.stuck` is set while it does). Without a global path
+     (any kind with ``RecoveryConfig.global_path`` False), the second and later
+     back-offs of one recovery, when an obstacle lies across the straight line
+     to the goal, are detours instead (:func:`detour_point`: round it, as a bug
      algorithm follows an edge), since backing off along the trail only leads
      back into the same local minimum of the distance to the goal.
 With ``RecoveryConfig.global_path`` False ("semantic-dwa alone": no global
@@ -132,12 +133,15 @@ class RecoveryConfig:
             (levels 1 and 2 follow it); False keeps them local: level 1 commits
             straight to the goal with the exposure critic off, no path, no field.
         detour_m, detour_angles_rad, detours_max: without a global path, a back-off
-            after the first in one recovery is a detour instead (:func:`detour_point`):
-            toward the end of a straight ray this long (metres), free of the inflated
-            zone, at the first of these angles from the goal's bearing (radians) whose
-            end sees farther toward the goal. A detour that ends with the goal still
-            out of sight goes straight on into the next; the first ``detours_max`` of
-            a recovery keep to the left, the next as many to the right.
+            after the first in one recovery, with an obstacle across the line to the
+            goal, is a detour instead (:func:`detour_point`): toward the end of a
+            straight ray this long (metres), free of the inflated zone, at one of
+            these angles from the goal's bearing (radians). A detour that arrives with
+            the line still blocked is followed by the next, computed afresh from
+            there; the first ``detours_max`` of a recovery keep to the left, the next
+            as many to the right, then the recovery goes on without them. The line
+            counts as blocked for that while it passes within ``detour_margin_m``
+            (metres) of the inflated zone: one that grazes an edge is flown slowly.
         path_margin_m: semantic-dwa's recovery path keeps this far off costly ground
             (``GlobalConfig.cost_margin_m`` for its search): it joins the path from
             where it dawdled, with its own momentum, and tracks it less closely than
@@ -161,6 +165,7 @@ class RecoveryConfig:
     global_path: bool = True
     detour_m: float = 12.0
     detours_max: int = 8
+    detour_margin_m: float = 2.0
     detour_angles_rad: tuple[float, ...] = tuple(math.radians(a) for a in (45.0, 90.0, 135.0))
 
     def __post_init__(self) -> None:
@@ -170,6 +175,10 @@ class RecoveryConfig:
             raise ConfigError("planner.recovery", "stuck_after_s and progress_m must be > 0")
         if self.exit_progress_m < 0 or not 0 < self.exit_cost <= 1:
             raise ConfigError("planner.recovery", "exit_progress_m >= 0, exit_cost in (0, 1]")
+        if not self.detour_m > 0 or self.detours_max < 1:
+            raise ConfigError("planner.recovery", "detour_m must be > 0, detours_max >= 1")
+        if not self.detour_angles_rad or not all(0 < a < math.pi for a in self.detour_angles_rad):
+            raise ConfigError("planner.recovery.detour_angles_rad", "need angles in (0, pi)")
 
 
 @dataclass(frozen=True)
@@ -229,9 +238,10 @@ class PlannerState:
     ``recoveries`` how many have started. ``slow_since_s``: since when the local
     planner has dawdled (None: it does not). ``trail``: recent (time s, north m,
     east m), one every half second; ``back_off_to``/``back_off_since_s``: level 3's
-    target and start; ``back_offs`` how many level 3 has flown,
-    ``recovery_back_offs`` how many in the current recovery; ``level_since_s`` when
-    the current recovery level began (s).
+    target and start; ``back_offs`` how many level 3 has flown (detours included),
+    ``recovery_back_offs`` how many in the current recovery; ``detours`` how many
+    of those were detours and ``detouring`` whether level 3 flies one now;
+    ``level_since_s`` when the current recovery level began (s).
     """
 
     path: GlobalPath | None = None
@@ -251,6 +261,8 @@ class PlannerState:
     back_off_since_s: float | None = None
     back_offs: int = 0
     recovery_back_offs: int = 0
+    detours: int = 0
+    detouring: bool = False
     level_since_s: float = 0.0
 
 
@@ -345,15 +357,16 @@ def _free_run_m(
     here: tuple[float, float],
     bearing_rad: npt.NDArray[np.float64],
     reach_m: float,
+    margin_m: float = 0.0,
 ) -> npt.NDArray[np.float64]:
     """How far (metres, up to ``reach_m``) straight rays from here at these bearings
-    stay out of the inflated zone and on the map."""
+    stay ``margin_m`` out of the inflated zone and on the map."""
     step = 0.5
     s = step * np.arange(1, math.ceil(reach_m / step) + 1)
     pn = here[0] + np.cos(bearing_rad)[:, None] * s
     pe = here[1] + np.sin(bearing_rad)[:, None] * s
     clear, _ = sample_clearance_cost(pmap, pn, pe)
-    blocked = clear < pmap.inflation_m
+    blocked = clear < pmap.inflation_m + margin_m
     first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), len(s))
     return np.asarray(step * first, dtype=np.float64)
 
@@ -365,14 +378,16 @@ def detour_point(
     side: int,
     cfg: RecoveryConfig,
 ) -> tuple[float, float] | None:
-    """A way round what blocks the straight line to the goal, without a search.
+    """A way round the obstacle that blocks the straight line to the goal, no search.
 
     Rays of ``detour_m`` at ``detour_angles_rad`` from the goal's bearing, to the
     left (``side`` +1, anticlockwise seen from above with north up and east right)
-    or right (-1); the first that is free of the inflated zone all along and from
-    whose end the straight line toward the goal runs free farther than from here
-    (as a bug algorithm follows an obstacle's edge). Its end, metres; None when no
-    ray qualifies (then the back-off follows the trail).
+    or right (-1), tried in that order. The first that is free of the inflated zone
+    all along and from whose end the straight line toward the goal runs free to the
+    goal, or ``detour_m`` farther than it does from here; failing that, the first
+    free one (on along the obstacle's edge, as a bug algorithm goes). Its end,
+    metres; None when no ray is free. The rays read obstacles only, not cost: the
+    ground round a tall building is its GPS shadow, which a way round must cross.
     """
     dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
     bearing = math.atan2(goal[1] - here[1], goal[0] - here[0])
@@ -400,11 +415,21 @@ def _detour_side(index: int, cfg: RecoveryConfig) -> int:
     return 1 if (index // cfg.detours_max) % 2 == 0 else -1
 
 
-def line_blocked(pmap: PlanningMap, here: tuple[float, float], goal: tuple[float, float]) -> bool:
-    """Whether the straight line to the goal enters the inflated zone."""
-    dist = math.hypot(goal[0] - here[0], goal[1] - here[1])
+def line_blocked(
+    pmap: PlanningMap,
+    here: tuple[float, float],
+    goal: tuple[float, float],
+    short_m: float = 0.0,
+    margin_m: float = 0.0,
+) -> bool:
+    """Whether the straight line to the goal, but its last ``short_m`` metres, comes
+    within ``margin_m`` of the inflated zone (a goal inside it, or within ``short_m``
+    of it, does not count: no way round reaches it)."""
+    dist = math.hypot(goal[0] - here[0], goal[1] - here[1]) - short_m
+    if dist <= 0:
+        return False
     bearing = math.atan2(goal[1] - here[1], goal[0] - here[0])
-    return float(_free_run_m(pmap, here, np.array([bearing]), dist)[0]) < dist
+    return float(_free_run_m(pmap, here, np.array([bearing]), dist, margin_m)[0]) < dist
 
 
 def _rotate_toward(
@@ -554,6 +579,8 @@ def step(
     entry = state.recovery_entry_togo
     next_level, recoveries, back_offs = level, state.recoveries, state.back_offs
     in_recovery = state.recovery_back_offs if level >= 1 else 0
+    detours = state.detours if level >= 1 else 0
+    detouring = state.detouring and level == 3
     back_off_since = state.back_off_since_s
     if level >= 1 and entry is None:
         entry = togo
@@ -566,12 +593,17 @@ def step(
             next_level = 2
         else:  # still stuck with the crossing committed: back off along the trail
             next_level, back_offs = 3, back_offs + 1
-            back_off_to = None
-            if active is None and in_recovery >= 1:
-                # Without a path, a second back-off in one recovery means the straight
-                # line is blocked (a local minimum behind a building): go round it.
-                side = _detour_side(in_recovery - 1, rec)
-                back_off_to = detour_point(inputs.pmap, here, goal, side, rec)
+            back_off_to, detouring = None, False
+            if (
+                active is None
+                and in_recovery >= 1
+                and line_blocked(inputs.pmap, here, goal, cfg.goal_tolerance_m)
+            ):
+                # Without a path, stuck again after a back-off with an obstacle across
+                # the line (a local minimum behind a building): go round it.
+                back_off_to = detour_point(inputs.pmap, here, goal, _detour_side(detours, rec), rec)
+                detouring = back_off_to is not None
+                detours += detouring
             in_recovery += 1
             if back_off_to is None:
                 back_off_to = _back_off_point(trail, here, rec.back_off_m)
@@ -583,25 +615,31 @@ def step(
         # A detour turns away from what blocks it first, then flies detour_m.
         allowed_s = rec.stuck_after_s + (
             rec.detour_m / local.max_speed_m_s + math.pi / local.max_yawrate_rad_s
-            if in_recovery >= 2
+            if detouring
             else 0.0
         )
         if arrived or back_off_since is None or now - back_off_since > allowed_s:
-            next_level, back_off_to, back_off_since = 2, None, None
+            was_detour = detouring
+            next_level, back_off_to, back_off_since, detouring = 2, None, None, False
             best_s, entry = now, None
+            if was_detour:
+                # Going round took the vehicle farther from the goal on purpose: the
+                # distance it reached before is no bar to clear (as after a replan).
+                best = togo
             if (
                 arrived
+                and was_detour
                 and active is None
-                and 2 <= in_recovery <= 2 * rec.detours_max
-                and line_blocked(inputs.pmap, here, goal)
+                and detours < 2 * rec.detours_max
+                and line_blocked(inputs.pmap, here, goal, cfg.goal_tolerance_m, rec.detour_margin_m)
             ):
-                # A detour ended with the goal still out of sight: on along the edge,
-                # the same side, as a bug algorithm does, not back into the minimum.
-                side = _detour_side(in_recovery - 1, rec)
-                back_off_to = detour_point(inputs.pmap, here, goal, side, rec)
+                # A detour ended with the goal still out of sight: the next one from
+                # here, the same side, as a bug algorithm follows an edge, rather
+                # than level 2, whose distance to the goal leads back into the minimum.
+                back_off_to = detour_point(inputs.pmap, here, goal, _detour_side(detours, rec), rec)
                 if back_off_to is not None:
-                    next_level, back_off_since = 3, now
-                    in_recovery += 1
+                    next_level, back_off_since, detouring = 3, now, True
+                    detours, back_offs, in_recovery = detours + 1, back_offs + 1, in_recovery + 1
     elif level >= 1 and entry is not None and entry - togo >= rec.exit_progress_m:
         ground = float(sample(inputs.pmap.grid, inputs.pmap.cost, here[0], here[1], 1.0))
         crossing = path is not None and path.found and _costly_ahead(path, here, inputs.pmap, rec)
@@ -635,6 +673,8 @@ def step(
         back_off_since_s=back_off_since,
         back_offs=back_offs,
         recovery_back_offs=in_recovery if next_level >= 1 else 0,
+        detours=detours if next_level >= 1 else 0,
+        detouring=detouring and next_level == 3,
         level_since_s=now if next_level != state.recovery_level else state.level_since_s,
     )
     return PlannerOutput(

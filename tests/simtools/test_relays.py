@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from simtools.demo import free_port
-from simtools.relays import UdpRelay
+from simtools.relays import RelayError, UdpRelay
 
 # A companion (udpin) that waits for the vehicle's first datagram through the relay,
 # then sends a SET_POSITION_TARGET_LOCAL_NED every 50 ms back to where it came from.
@@ -110,3 +110,18 @@ def test_the_stream_reaches_the_vehicle_while_this_process_holds_its_lock(
     assert held_s > 0.4
     gaps = [b.time_s - a.time_s for a, b in itertools.pairwise(seen)]
     assert len(seen) == 30 and max(gaps) < 0.1, (len(seen), max(gaps))
+
+
+def test_a_relay_that_cannot_start_says_why_and_reports_nothing() -> None:
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        relay = UdpRelay(taken.getsockname()[1], free_port())
+        with pytest.raises(RelayError, match=r"(?i)did not start: error: .*address already in use"):
+            relay.start()
+        # No empty list that a check over "every setpoint" would pass on.
+        with pytest.raises(RelayError):
+            _ = relay.setpoints
+        relay.close()  # nothing left to stop
+    finally:
+        taken.close()

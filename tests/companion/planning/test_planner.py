@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
+from companion.errors import ConfigError
 from companion.planning import planner as planner_mod
+from companion.planning.costmap import sample
 from companion.planning.dwa import DwaState
 from companion.planning.planner import (
     PlannerConfig,
@@ -53,13 +55,19 @@ def test_budget_times_the_local_planner_only(monkeypatch: pytest.MonkeyPatch):
 
 
 def _hold(
-    kind: str, seconds: float, maps=None, state=None, start_s: float = 0.0, yaw_rad: float = 0.0
+    kind: str,
+    seconds: float,
+    maps=None,
+    state=None,
+    start_s: float = 0.0,
+    yaw_rad: float = 0.0,
+    recovery: RecoveryConfig | None = None,
 ):
     """Cycles of a vehicle that never moves (hovering at (10, 50), by default facing
     the goal at (90, 50)), every 0.1 s; ``maps`` cycles through the maps given, one
     per cycle. Returns the outputs."""
     maps = maps or [make_map(100.0, 0.5)]
-    cfg = PlannerConfig(kind=kind, adapt_budget=False)
+    cfg = PlannerConfig(kind=kind, adapt_budget=False, recovery=recovery or RecoveryConfig())
     state = state or PlannerState()
     outs = []
     for k in range(round(seconds / 0.1)):
@@ -188,6 +196,36 @@ def test_a_local_recovery_goes_round_a_wall_across_the_line(width_m: float, dept
     cfg = PlannerConfig(kind="semantic-dwa", recovery=RecoveryConfig(global_path=False))
     f = fly(pmap, pmap.cost > 0.5, (10.0, 40.0), (90.0, 40.0), cfg, max_time_s=150.0)
     assert f.reached, f.positions_ne_m[-1]
+    # Round the wall, not through it (the simulator does not stop at obstacles).
+    north, east = f.positions_ne_m[:, 0], f.positions_ne_m[:, 1]
+    assert not sample(pmap.grid, pmap.obstacles, north, east, 1.0).any()
+    assert f.flight_m < 2.0 * 80.0, f.flight_m
+
+
+def test_no_detour_without_an_obstacle_across_the_line():
+    # Held still before a band of cost 1 (no obstacle): the local recovery climbs to
+    # level 3 again and again, and every back-off follows the trail.
+    rec = RecoveryConfig(global_path=False)
+    trail = tuple((0.5 * k, 2.0 + 2.0 * k, 50.0) for k in range(5))
+    state = PlannerState(trail=trail)
+    outs = _hold("semantic-dwa", 40.0, maps=[band_map((12.0, 30.0))], state=state, recovery=rec)
+    assert max(o.state.recovery_back_offs for o in outs) >= 2
+    assert all(o.state.detours == 0 and not o.state.detouring for o in outs)
+
+
+def test_with_a_global_path_there_are_no_detours():
+    pmap = _wall_map(30.0)
+    rec = RecoveryConfig()
+    state = PlannerState(trail=tuple((0.5 * k, 40.0 + 0.2 * k, 50.0) for k in range(5)))
+    for kind in ("semantic-dwa", "hierarchical"):
+        outs = _hold(kind, 40.0, maps=[pmap], state=state, recovery=rec)
+        assert all(o.state.detours == 0 for o in outs), kind
+
+
+def test_a_recovery_config_rejects_senseless_detours():
+    for bad in ({"detours_max": 0}, {"detour_m": 0.0}, {"detour_angles_rad": ()}):
+        with pytest.raises(ConfigError):
+            RecoveryConfig(**bad)
 
 
 def test_a_spin_that_never_lines_up_does_not_hide_a_stall():

@@ -14,17 +14,25 @@ from companion.planning.costmap import (
     planning_map_from_cost,
 )
 from companion.planning.costs import get_profile
-from companion.planning.planner import PlannerConfig
+from companion.planning.planner import PlannerConfig, RecoveryConfig
 from simtools.simulate import Flight, fly
 from tests.companion.planning.helpers import band_map
 
 SEMANTIC = ("semantic-dwa", "hierarchical")
+# semantic-dwa with no global search anywhere (`companion plan --local-recovery`). It
+# crosses the bands that a way round needs a search to find (the gap 16 m to the
+# side, the band's end 20 m off), so it flies the scenarios that need none.
+ALONE = "semantic-dwa-alone"
 CRUISE_M_S = PlannerConfig().dwa.max_speed_m_s
 STUCK_S = PlannerConfig().recovery.stuck_after_s
 
 
 def _fly(pmap, start, goal, kind, max_time_s=150.0) -> Flight:
-    return fly(pmap, pmap.cost > 0.5, start, goal, PlannerConfig(kind=kind), max_time_s=max_time_s)
+    if kind == ALONE:
+        cfg = PlannerConfig(kind="semantic-dwa", recovery=RecoveryConfig(global_path=False))
+    else:
+        cfg = PlannerConfig(kind=kind)
+    return fly(pmap, pmap.cost > 0.5, start, goal, cfg, max_time_s=max_time_s)
 
 
 def _in_band(flight: Flight, north: tuple[float, float]) -> np.ndarray:
@@ -46,7 +54,7 @@ def test_band_of_cost_one_with_a_gap_is_crossed_through_the_gap(kind: str) -> No
     assert f.longest_hover_s < STUCK_S + 2.0, f.longest_hover_s
 
 
-@pytest.mark.parametrize("kind", SEMANTIC)
+@pytest.mark.parametrize("kind", [*SEMANTIC, ALONE])
 def test_band_without_a_gap_is_crossed_fast_and_straight(kind: str) -> None:
     north = (45.0, 60.0)
     pmap = band_map(north)
@@ -80,7 +88,7 @@ def test_band_of_cost_08_with_a_short_detour_is_avoided(kind: str) -> None:
     assert f.flight_m < (1.25 if kind == "hierarchical" else 1.35) * 80.0, f.flight_m
 
 
-@pytest.mark.parametrize("kind", ["dwa", *SEMANTIC])
+@pytest.mark.parametrize("kind", ["dwa", *SEMANTIC, ALONE])
 def test_a_goal_inside_water_is_reached(kind: str) -> None:
     # A 30 x 30 m lake of cost 1 with the goal at its middle.
     pmap = band_map((60.0, 90.0), band_east_m=(35.0, 65.0))
@@ -102,7 +110,7 @@ def _building_map(height_m: float) -> tuple:
     return pmap, footprint
 
 
-@pytest.mark.parametrize("kind", ["dwa", *SEMANTIC])
+@pytest.mark.parametrize("kind", ["dwa", *SEMANTIC, ALONE])
 def test_a_building_taller_than_the_altitude_is_never_entered(kind: str) -> None:
     pmap, _ = _building_map(40.0)  # 40 m tall, flown at 20 m: straight on the line
     f = _fly(pmap, (10.0, 50.0), (90.0, 50.0), kind)
