@@ -103,10 +103,11 @@ class UdpRelay:
             name="udp-relay",
             daemon=True,
         )
-        self._final, self._broken = None, None
-        self._process.start()
-        child.close()
-        self._conn = parent
+        self._final, self._broken, self._conn = None, None, parent
+        try:
+            self._process.start()
+        finally:
+            child.close()
         try:
             reply = parent.recv() if parent.poll(_ANSWER_TIMEOUT_S) else "no answer"
         except (EOFError, OSError) as exc:
@@ -142,7 +143,11 @@ class UdpRelay:
         (the end time travels, not the duration): a flight's event loop calls it."""
         if self._conn is None or self._broken is not None:
             raise RelayError(f"UDP relay on :{self.vehicle_port} is not running")
-        self._conn.send(("cut", time.monotonic() + duration_s))
+        try:
+            self._conn.send(("cut", time.monotonic() + duration_s))
+        except OSError as exc:
+            self._broken = f"failed: {exc!r}"
+            raise RelayError(f"UDP relay on :{self.vehicle_port} {self._broken}") from exc
 
     @property
     def setpoints(self) -> list[RelayedSetpoint]:
@@ -162,13 +167,14 @@ class UdpRelay:
         self._stop_process()
 
     def _stop_process(self) -> None:
-        if self._process is not None:
+        # The pipe first: a child still waiting on it sees its end and leaves at once.
+        if self._conn is not None:
+            self._conn.close()
+        if self._process is not None and self._process.pid is not None:
             self._process.join(5.0)
             if self._process.is_alive():
                 self._process.kill()
                 self._process.join(5.0)
-        if self._conn is not None:
-            self._conn.close()
         self._process, self._conn = None, None
 
     def __enter__(self) -> UdpRelay:

@@ -28,7 +28,7 @@ gets a short look only. Recovery levels:
   3. if still stuck at level 2: back off, exposure off, toward the point of
      the recent trajectory ``back_off_m`` behind, then level 2 again
      (:attr:`PlannerOutput.stuck` is set while it does). Without a global path
-     (any kind with ``RecoveryConfig.global_path`` False), the second and later
+     (dwa or semantic-dwa with ``RecoveryConfig.global_path`` False), the second and later
      back-offs of one recovery, when an obstacle lies across the straight line
      to the goal, are detours instead (:func:`detour_point`: round it, as a bug
      algorithm follows an edge), since backing off along the trail only leads
@@ -45,7 +45,8 @@ the path: level 1 would change nothing). An objective without a progress critic
 (``paper``) recovers with the default critics, which can follow the field.
 A replan resets the best to-go value (a new field's values are not comparable)
 but not the time it was reached, so that a map that keeps changing cannot hide
-a stall.
+a stall; so does the end of a detour (going round takes the vehicle farther
+from the goal on purpose).
 While recovering slowly (below ``spin_below_m_s``), the vehicle first turns
 in place toward where the path leaves (a spin): a slow vehicle's rollouts are
 too short to see past a ridge of the field, e.g. the nearest way off a road
@@ -139,7 +140,7 @@ class RecoveryConfig:
             these angles from the goal's bearing (radians). A detour that arrives with
             the line still blocked is followed by the next, computed afresh from
             there; the first ``detours_max`` of a recovery keep to the left, the next
-            as many to the right, then the recovery goes on without them. The line
+            as many to the right, then its back-offs follow the trail again. The line
             counts as blocked for that while it passes within ``detour_margin_m``
             (metres) of the inflated zone: one that grazes an edge is flown slowly.
         path_margin_m: semantic-dwa's recovery path keeps this far off costly ground
@@ -175,8 +176,10 @@ class RecoveryConfig:
             raise ConfigError("planner.recovery", "stuck_after_s and progress_m must be > 0")
         if self.exit_progress_m < 0 or not 0 < self.exit_cost <= 1:
             raise ConfigError("planner.recovery", "exit_progress_m >= 0, exit_cost in (0, 1]")
-        if not self.detour_m > 0 or self.detours_max < 1:
-            raise ConfigError("planner.recovery", "detour_m must be > 0, detours_max >= 1")
+        if not self.detour_m > 0 or self.detours_max < 1 or self.detour_margin_m < 0:
+            raise ConfigError(
+                "planner.recovery", "detour_m > 0, detours_max >= 1, detour_margin_m >= 0"
+            )
         if not self.detour_angles_rad or not all(0 < a < math.pi for a in self.detour_angles_rad):
             raise ConfigError("planner.recovery.detour_angles_rad", "need angles in (0, pi)")
 
@@ -394,7 +397,10 @@ def detour_point(
     reach = min(dist, cfg.detour_m)
     angles = bearing - side * np.asarray(cfg.detour_angles_rad)
     free = _free_run_m(pmap, here, angles, reach)
-    seen_here = float(_free_run_m(pmap, here, np.array([bearing]), dist)[0])
+    # Sight with the margin a chained detour asks for (line_blocked's): an end that
+    # only grazes past the edge does not count as seeing the goal.
+    margin = cfg.detour_margin_m
+    seen_here = float(_free_run_m(pmap, here, np.array([bearing]), dist, margin)[0])
     along: tuple[float, float] | None = None
     for angle, run in zip(angles, free, strict=True):
         if run < reach:
@@ -402,7 +408,7 @@ def detour_point(
         end = (here[0] + reach * math.cos(angle), here[1] + reach * math.sin(angle))
         to_goal = math.hypot(goal[0] - end[0], goal[1] - end[1])
         toward = math.atan2(goal[1] - end[1], goal[0] - end[0])
-        seen = float(_free_run_m(pmap, end, np.array([toward]), to_goal)[0])
+        seen = float(_free_run_m(pmap, end, np.array([toward]), to_goal, margin)[0])
         if seen >= to_goal or seen > seen_here + cfg.detour_m:
             return end
         along = along or end  # no view yet: on along the edge, the next detour goes on
@@ -423,10 +429,12 @@ def line_blocked(
     margin_m: float = 0.0,
 ) -> bool:
     """Whether the straight line to the goal, but its last ``short_m`` metres, comes
-    within ``margin_m`` of the inflated zone (a goal inside it, or within ``short_m``
-    of it, does not count: no way round reaches it)."""
+    within ``margin_m`` of the inflated zone. False when the goal itself lies that
+    close to the zone or inside it: every line to it is blocked, and no way round
+    reaches it."""
     dist = math.hypot(goal[0] - here[0], goal[1] - here[1]) - short_m
-    if dist <= 0:
+    goal_clear, _ = sample_clearance_cost(pmap, np.array([goal[0]]), np.array([goal[1]]))
+    if dist <= 0 or float(goal_clear[0]) < pmap.inflation_m + margin_m:
         return False
     bearing = math.atan2(goal[1] - here[1], goal[0] - here[0])
     return float(_free_run_m(pmap, here, np.array([bearing]), dist, margin_m)[0]) < dist
@@ -597,6 +605,7 @@ def step(
             if (
                 active is None
                 and in_recovery >= 1
+                and detours < 2 * rec.detours_max
                 and line_blocked(inputs.pmap, here, goal, cfg.goal_tolerance_m)
             ):
                 # Without a path, stuck again after a back-off with an obstacle across

@@ -223,7 +223,12 @@ def test_with_a_global_path_there_are_no_detours():
 
 
 def test_a_recovery_config_rejects_senseless_detours():
-    for bad in ({"detours_max": 0}, {"detour_m": 0.0}, {"detour_angles_rad": ()}):
+    for bad in (
+        {"detours_max": 0},
+        {"detour_m": 0.0},
+        {"detour_angles_rad": ()},
+        {"detour_margin_m": -1.0},
+    ):
         with pytest.raises(ConfigError):
             RecoveryConfig(**bad)
 
@@ -240,3 +245,31 @@ def test_a_spin_that_never_lines_up_does_not_hide_a_stall():
     t1, t2, t3 = (_first_time(outs, n) for n in (1, 2, 3))
     assert t2 - t1 == pytest.approx(2.0 * rec.stuck_after_s, abs=0.25)
     assert t3 - t2 == pytest.approx(2.0 * rec.stuck_after_s, abs=0.25)
+
+
+def test_a_goal_inside_an_obstacle_starts_no_detour():
+    pmap = _wall_map(30.0)
+    assert planner_mod.line_blocked(pmap, (47.0, 40.0), (90.0, 40.0))
+    # The goal on the wall itself: every line to it is blocked, no way round reaches it.
+    assert not planner_mod.line_blocked(pmap, (47.0, 40.0), (50.0, 46.0))
+    assert not planner_mod.line_blocked(pmap, (30.0, 40.0), (50.0, 46.0), margin_m=2.0)
+
+
+@pytest.mark.parametrize(("done", "detour"), [(0, True), (16, False)])
+def test_detours_stop_after_both_sides_were_tried(done: int, detour: bool):
+    # Stuck at level 2 against the wall, one back-off already flown in this recovery:
+    # the next back-off is a detour until 2 x detours_max of them were, then the trail.
+    rec = RecoveryConfig(global_path=False)
+    assert 2 * rec.detours_max == 16
+    trail = tuple((0.5 * k, 30.0 + 2.0 * k, 40.0) for k in range(5))
+    state = PlannerState(
+        recovery_level=2, best_togo_s=-10.0, trail=trail, recovery_back_offs=1, detours=done
+    )
+    cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False, recovery=rec)
+    inputs = PlannerInputs(DwaState(47.0, 40.0, 0.0, 0.0), _wall_map(30.0), (90.0, 40.0), 0.0)
+    out = step(state, inputs, cfg)
+    assert out.state.recovery_level == 3
+    assert out.state.detouring is detour
+    assert out.state.detours == done + detour
+    if not detour:
+        assert out.state.back_off_to == (38.0, 40.0)  # the trail point 5 m+ behind

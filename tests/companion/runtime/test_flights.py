@@ -123,7 +123,7 @@ async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     times = [s.time_s for s in result.setpoints_at_vehicle]
     assert len(times) > 100
     gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
-    assert max(gaps_ms) < 100.0, max(gaps_ms)
+    assert max(gaps_ms) < 100.0, where_gaps(times, gaps_ms)
     # MAVSDK re-sends the last setpoint on its own (the relay runs in its own process,
     # as the link to a real autopilot does not pass through the companion's), so the
     # companion's own sends are checked too, from its log, while segmentation ran in
@@ -142,6 +142,17 @@ async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     assert own_gaps_ms[-1] < 150.0, own_gaps_ms[-5:]
     assert 0 < result.run.keyframes < result.run.frames
     check_report(result, tmp_path / "report")
+
+
+def where_gaps(times: list[float], gaps_ms: list[float]) -> str:
+    """The largest gaps at the vehicle and where they fall in the stream (seconds after
+    its first and before its last setpoint)."""
+    worst = sorted(range(len(gaps_ms)), key=gaps_ms.__getitem__)[-3:]
+    return "; ".join(
+        f"{gaps_ms[k]:.1f} ms at +{times[k] - times[0]:.1f} s / -{times[-1] - times[k]:.1f} s "
+        f"(setpoint {k} of {len(times)})"
+        for k in reversed(worst)
+    )
 
 
 def check_report(result: DemoResult, out: Path) -> None:
