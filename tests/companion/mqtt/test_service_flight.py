@@ -247,7 +247,10 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
         f"{len(own)}, largest gap {own_gap_ms:.1f} ms"
     )
     assert hi_s - lo_s > OUTAGE_S
-    assert len(own) > 15 * OUTAGE_S and own_gap_ms < 100.0
+    # Log times are vehicle time through the clock-offset estimate; the largest gap on
+    # this computer's own clock (RunResult) goes beside them, to tell the two apart.
+    assert len(own) > 15 * OUTAGE_S
+    assert own_gap_ms < 100.0, (own_gap_ms, result.run.setpoint_gap_ms_max)
     # Status: flying while it flew, retained.
     statuses = [s for s in seen if s.topic == f"companion/{VEHICLE}/status"]
     assert any(s.payload["state"] == "flying" for s in statuses)

@@ -139,7 +139,9 @@ async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     assert sum(1 for t in segmented if sent[0] < t < sent[-1]) > 10
     own_gaps_ms = sorted(1000.0 * (b - a) for a, b in itertools.pairwise(sent))
     assert own_gaps_ms[int(0.99 * len(own_gaps_ms))] < 75.0
-    assert own_gaps_ms[-1] < 150.0, own_gaps_ms[-5:]
+    # The log stamps vehicle time through the clock-offset estimate; beside its gaps,
+    # the largest on this computer's own clock (RunResult), to tell the two apart.
+    assert own_gaps_ms[-1] < 150.0, (own_gaps_ms[-5:], result.run.setpoint_gap_ms_max)
     assert 0 < result.run.keyframes < result.run.frames
     check_report(result, tmp_path / "report")
 
