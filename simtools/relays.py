@@ -5,10 +5,11 @@
 (``udpin``); :meth:`UdpRelay.cut` drops everything both ways for a while, as a
 radio fade would. It also notes every SET_POSITION_TARGET_LOCAL_NED (time and
 content) on its way to the vehicle, so a test can read the setpoint stream as
-the vehicle's socket sees it. It runs in a process of its own, so a stall of
-the companion's process (its interpreter lock, a CPU starved by neighbours)
-shows in the relay's notes only as far as it reaches the vehicle: MAVSDK's
-server, a process of its own too, keeps re-sending the last setpoint.
+the vehicle's socket sees it. It runs in a process of its own: it is test
+equipment, and on a real vehicle no Python stands between MAVSDK (native
+threads inside the companion's process, re-sending the last setpoint at 20 Hz)
+and the autopilot, so what it notes must not wait on the interpreter lock of
+the process it watches.
 
 :class:`TcpRelay` forwards a TCP service (the camera's HTTP stream);
 :meth:`TcpRelay.stop` closes it, as a camera that died would.
@@ -77,9 +78,10 @@ class UdpRelay:
     """vehicle (udpout to ``vehicle_port``) <-> relay <-> companion (udpin ``companion_port``).
 
     The relay runs in a child process of its own (:func:`_relay_main`): on a real
-    vehicle nothing stands between MAVSDK's server, which re-sends the last
-    setpoint at 20 Hz, and the autopilot, so the relay must not tie what reaches
-    the vehicle to the test's (the companion's) process and its interpreter lock.
+    vehicle no Python stands between MAVSDK's native threads, which re-send the
+    last setpoint at 20 Hz, and the autopilot, so the relay must not tie what
+    reaches the vehicle to the interpreter lock of the test's (the companion's)
+    process.
     :meth:`cut` and :attr:`setpoints` talk to it over a pipe; times are
     ``time.monotonic`` seconds, one clock for every process on the machine.
     """

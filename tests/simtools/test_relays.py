@@ -90,9 +90,9 @@ def test_setpoints_are_forwarded_noted_and_cut(vehicle: socket.socket) -> None:
 def test_the_stream_reaches_the_vehicle_while_this_process_holds_its_lock(
     vehicle: socket.socket,
 ) -> None:
-    """The relay has a process of its own: a companion process that stalls (here
-    this one, in a regular expression that never lets go of the interpreter lock)
-    does not stall what another process (MAVSDK's server) sends to the vehicle."""
+    """The relay has a process of its own: while the process it watches holds its
+    interpreter lock (here this one, in a regular expression that never lets go of
+    it), what another sender streams still reaches the vehicle and is noted."""
     vehicle_port, companion_port = free_port(), free_port()
     with UdpRelay(vehicle_port, companion_port) as relay:
         sender = start_sender(companion_port, 30)

@@ -124,8 +124,7 @@ async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     assert len(times) > 100
     gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
     assert max(gaps_ms) < 100.0, where_gaps(times, gaps_ms)
-    # MAVSDK re-sends the last setpoint on its own (the relay runs in its own process,
-    # as the link to a real autopilot does not pass through the companion's), so the
+    # MAVSDK's native threads re-send the last setpoint on their own, so the
     # companion's own sends are checked too, from its log, while segmentation ran in
     # transit. Their bound says how stale the command the vehicle flies can get: 150
     # ms is three periods at 20 Hz, half the 300 ms command TTL, and far inside what
