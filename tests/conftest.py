@@ -51,8 +51,6 @@ _SERIAL_MODULES = (
     "tests/companion/mqtt/test_service_flight.py",
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
-    # Holds this process's interpreter lock and asserts 100 ms gaps in another's.
-    "tests/simtools/test_relays.py",
 )
 
 
