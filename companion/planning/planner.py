@@ -440,6 +440,25 @@ def line_blocked(
     return float(_free_run_m(pmap, here, np.array([bearing]), dist, margin_m)[0]) < dist
 
 
+def _next_detour(
+    pmap: PlanningMap,
+    here: tuple[float, float],
+    goal: tuple[float, float],
+    detours: int,
+    cfg: PlannerConfig,
+    margin_m: float,
+) -> tuple[float, float] | None:
+    """The next detour of a recovery that has flown ``detours`` of them (metres), if the
+    line to the goal is blocked (:func:`line_blocked` with ``margin_m``) and not both
+    sides were tried yet; else None."""
+    rec = cfg.recovery
+    if detours >= 2 * rec.detours_max or not line_blocked(
+        pmap, here, goal, cfg.goal_tolerance_m, margin_m
+    ):
+        return None
+    return detour_point(pmap, here, goal, _detour_side(detours, rec), rec)
+
+
 def _rotate_toward(
     decision: DwaResult, v: DwaState, target: tuple[float, float], cfg: DwaConfig
 ) -> DwaResult:
@@ -602,15 +621,10 @@ def step(
         else:  # still stuck with the crossing committed: back off along the trail
             next_level, back_offs = 3, back_offs + 1
             back_off_to, detouring = None, False
-            if (
-                active is None
-                and in_recovery >= 1
-                and detours < 2 * rec.detours_max
-                and line_blocked(inputs.pmap, here, goal, cfg.goal_tolerance_m)
-            ):
+            if active is None and in_recovery >= 1:
                 # Without a path, stuck again after a back-off with an obstacle across
                 # the line (a local minimum behind a building): go round it.
-                back_off_to = detour_point(inputs.pmap, here, goal, _detour_side(detours, rec), rec)
+                back_off_to = _next_detour(inputs.pmap, here, goal, detours, cfg, 0.0)
                 detouring = back_off_to is not None
                 detours += detouring
             in_recovery += 1
@@ -635,17 +649,12 @@ def step(
                 # Going round took the vehicle farther from the goal on purpose: the
                 # distance it reached before is no bar to clear (as after a replan).
                 best = togo
-            if (
-                arrived
-                and was_detour
-                and active is None
-                and detours < 2 * rec.detours_max
-                and line_blocked(inputs.pmap, here, goal, cfg.goal_tolerance_m, rec.detour_margin_m)
-            ):
+            if arrived and was_detour and active is None:
                 # A detour ended with the goal still out of sight: the next one from
                 # here, the same side, as a bug algorithm follows an edge, rather
                 # than level 2, whose distance to the goal leads back into the minimum.
-                back_off_to = detour_point(inputs.pmap, here, goal, _detour_side(detours, rec), rec)
+                margin = rec.detour_margin_m
+                back_off_to = _next_detour(inputs.pmap, here, goal, detours, cfg, margin)
                 if back_off_to is not None:
                     next_level, back_off_since, detouring = 3, now, True
                     detours, back_offs, in_recovery = detours + 1, back_offs + 1, in_recovery + 1
