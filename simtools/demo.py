@@ -249,7 +249,8 @@ async def run_demo(
 
     MAVLink and the camera pass through relays (:mod:`simtools.relays`), so that
     ``during`` (a coroutine run beside the flight) can cut the link or kill the
-    camera; the relays also see the setpoints as they reach the vehicle. One
+    camera; the relays also note the setpoints on their way to the vehicle (stamped
+    when the kernel received them, :class:`simtools.relays.UdpRelay`). One
     mission, no broker (:func:`run_mqtt_demo` flies it through a service instead).
     """
     mission = mission or load_mission(mission_path)
@@ -327,7 +328,8 @@ async def run_demo(
 @dataclass(frozen=True)
 class ServiceResult:
     """What ``companion run`` did as a service: the last mission's result, the logs,
-    and every setpoint as it reached the vehicle (local monotonic seconds)."""
+    and every setpoint on its way to the vehicle (local monotonic seconds, the kernel's
+    receive stamp at the relay)."""
 
     run: RunResult
     truth_log: Path

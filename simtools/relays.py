@@ -5,11 +5,14 @@
 (``udpin``); :meth:`UdpRelay.cut` drops everything both ways for a while, as a
 radio fade would. It also notes every SET_POSITION_TARGET_LOCAL_NED (time and content) on its
 way to the vehicle, so a test can read
-the setpoint stream as the vehicle's socket sees it. The relay runs in its own
-thread and loop but in the test's process, beside the companion: it adds
-microseconds, but a stall of that whole process (a CPU starved by its
-neighbours) delays the relay's notes too, so a gap seen here can belong to the
-companion's process as well as to the link.
+the setpoint stream as the companion put it on the link. Each note is stamped
+with the kernel's receive time of its datagram (``SO_TIMESTAMPNS``, Linux), not
+with the time the relay's Python code got round to reading it: the relay is a
+thread in the test's process, beside the companion, and waits on that process's
+interpreter lock, so a read-time stamp would show the relay's own scheduling as
+gaps in the companion's stream. Over loopback the kernel's receive time is the
+companion's send time to within microseconds. Where the kernel gives no stamp
+(another OS), the read time stands in.
 
 :class:`TcpRelay` forwards a TCP service (the camera's HTTP stream);
 :meth:`TcpRelay.stop` closes it, as a camera that died would.
@@ -20,6 +23,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import socket
+import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -29,12 +35,16 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 _SETPOINT_ID = 84  # SET_POSITION_TARGET_LOCAL_NED
+# SO_TIMESTAMPNS (= SCM_TIMESTAMPNS) in asm-generic/socket.h; Python does not export it.
+_SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
+_TIMESPEC = struct.Struct("@qq")  # struct timespec on LP64: tv_sec, tv_nsec
 
 
 @dataclass(frozen=True)
 class RelayedSetpoint:
-    """A SET_POSITION_TARGET_LOCAL_NED as it reached the vehicle: local monotonic
-    seconds, its frame, velocity (m/s, in that frame) and yaw rate (rad/s)."""
+    """A SET_POSITION_TARGET_LOCAL_NED on its way to the vehicle: when it arrived at
+    the relay (local monotonic seconds, from the kernel's receive stamp), its frame,
+    velocity (m/s, in that frame) and yaw rate (rad/s)."""
 
     time_s: float
     frame: int
@@ -71,6 +81,30 @@ class _LoopThread:
         self.loop.close()
 
 
+def _arrival_monotonic_s(ancillary: list[tuple[int, int, bytes]]) -> float:
+    """The kernel's receive stamp of a datagram (CLOCK_REALTIME) on the monotonic
+    clock; the time now where the kernel attached none."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = (int(x) for x in _TIMESPEC.unpack_from(data))
+            # Both clocks read back to back: the offset is good to a microsecond, and a
+            # wall-clock step between the receive and now is not a case a test meets.
+            return sec + 1e-9 * nsec - (time.time() - time.monotonic())
+    return time.monotonic()
+
+
+class _SocketSender:
+    """``sendto`` on a non-blocking UDP socket, as a datagram transport offers it: a
+    datagram the kernel will not take now is dropped, as the link would drop it."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
+            self._sock.sendto(data, addr)
+
+
 class UdpRelay:
     """vehicle (udpout to ``vehicle_port``) <-> relay <-> companion (udpin ``companion_port``)."""
 
@@ -83,8 +117,9 @@ class UdpRelay:
         self._parser.robust_parsing = True
         self._vehicle_addr: tuple[str, int] | None = None
         self._thread: _LoopThread | None = None
-        self._to_companion: asyncio.DatagramTransport | None = None
+        self._to_companion: _SocketSender | None = None
         self._to_vehicle: asyncio.DatagramTransport | None = None
+        self._companion_sock: socket.socket | None = None
 
     def _cut(self) -> bool:
         return time.monotonic() < self._cut_until
@@ -104,22 +139,40 @@ class UdpRelay:
                 if not relay._cut() and relay._to_companion is not None:
                     relay._to_companion.sendto(data, ("127.0.0.1", relay.companion_port))
 
-        class FromCompanion(asyncio.DatagramProtocol):
-            def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-                if relay._cut() or relay._vehicle_addr is None or relay._to_vehicle is None:
-                    return
-                relay._note(data)
-                relay._to_vehicle.sendto(data, relay._vehicle_addr)
-
         self._to_vehicle, _ = await loop.create_datagram_endpoint(
             FromVehicle, local_addr=("127.0.0.1", self.vehicle_port)
         )
-        self._to_companion, _ = await loop.create_datagram_endpoint(
-            FromCompanion, local_addr=("127.0.0.1", 0)
-        )
+        # The companion's side is a plain socket read with recvmsg: asyncio's datagram
+        # transports drop the ancillary data that carries the kernel's receive stamp.
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if _SO_TIMESTAMPNS is not None:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        self._companion_sock = sock
+        self._to_companion = _SocketSender(sock)
+        loop.add_reader(sock.fileno(), self._drain_companion)
 
-    def _note(self, data: bytes) -> None:
-        now = time.monotonic()
+    def _drain_companion(self) -> None:
+        """Every datagram waiting from the companion: note it, forward it (unless cut)."""
+        sock = self._companion_sock
+        if sock is None:
+            return
+        while True:
+            try:
+                data, ancillary, _, _ = sock.recvmsg(65535, socket.CMSG_SPACE(_TIMESPEC.size))
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # closed under us, or an ICMP error from a previous send
+                return
+            arrived_s = _arrival_monotonic_s(ancillary)
+            if arrived_s < self._cut_until or self._vehicle_addr is None:
+                continue
+            self._note(data, arrived_s)
+            if self._to_vehicle is not None:
+                self._to_vehicle.sendto(data, self._vehicle_addr)
+
+    def _note(self, data: bytes, now: float) -> None:
         with contextlib.suppress(Exception):  # a garbled datagram is the vehicle's problem
             for msg in self._parser.parse_buffer(data) or ():
                 if msg.get_msgId() == _SETPOINT_ID:
@@ -143,9 +196,12 @@ class UdpRelay:
             return
 
         def shut() -> None:
-            for transport in (self._to_vehicle, self._to_companion):
-                if transport is not None:
-                    transport.close()
+            if self._to_vehicle is not None:
+                self._to_vehicle.close()
+            sock, self._companion_sock = self._companion_sock, None
+            if sock is not None:
+                asyncio.get_running_loop().remove_reader(sock.fileno())
+                sock.close()
 
         self._thread.call(shut)
         self._thread.close()

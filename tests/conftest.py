@@ -51,6 +51,7 @@ _SERIAL_MODULES = (
     "tests/companion/mqtt/test_service_flight.py",
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
+    "tests/simtools/test_relays.py",
 )
 
 

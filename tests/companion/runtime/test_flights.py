@@ -4,7 +4,7 @@ can fail on purpose), the whole pipeline in this process.
 
 Each test flies a short crossing (about 85 m at 4 m/s, 15 m up) with a no-fly
 square across the straight line, and checks the outcome against the mock's truth
-log, what reached the vehicle's socket, and the flight log.
+log, the setpoints the relay passed to the vehicle, and the flight log.
 """
 
 from __future__ import annotations
@@ -119,7 +119,8 @@ async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
     assert not any(point_in_polygon(PointNE(n, e), zone) for n, e, _, _ in track)
     assert all(point_in_polygon(PointNE(n, e), fence) for n, e, _, _ in track)
     assert max(alt for _, _, alt, _ in track) < mission.geofence.max_altitude_m
-    # Setpoints as they reached the vehicle's socket, while it flew under the companion.
+    # Setpoints on their way to the vehicle, at the kernel's receive time in the relay
+    # (the companion's send time over loopback), while it flew under the companion.
     times = [s.time_s for s in result.setpoints_at_vehicle]
     assert len(times) > 100
     gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(times)]
