@@ -11,7 +11,9 @@ Never stall. The cycle tracks the to-go measure (cost-to-go along the field
 when one is in use, else distance to the goal); a recovery starts when it has
 not improved by ``progress_m`` for ``stuck_after_s`` or, for the semantic
 kinds, as soon as the local planner has dawdled (chosen to fly below
-``slow_below`` of the cruise speed without speeding up) for ``slow_after_s``:
+``slow_below`` of the cruise speed without speeding up, i.e. without a command
+that uses half a period's acceleration or more: a hover's commands jitter by
+less about the speed it holds) for ``slow_after_s``:
 the exposure critic makes waiting at the edge of costly ground free, so the
 local planner alone cannot tell a band with a gap from one without, and it
 gets a short look only. Recovery levels:
@@ -52,7 +54,10 @@ in place toward where the path leaves (a spin): a slow vehicle's rollouts are
 too short to see past a ridge of the field, e.g. the nearest way off a road
 that lies to its side, and one that dawdled faces the way it came, not the
 path's way. A spin holds the stall clock for the first ``stuck_after_s`` of a
-level only (a spin that never lines up must not hide a stall).
+level only (a spin that never lines up must not hide a stall). A back-off or
+detour (level 3) from a near standstill likewise turns toward its point at the
+full rate first: pressed against what stopped it, the rollouts that move close
+in on it, and the critics' turn slows as the heading nears.
 A recovery ends once the vehicle has made ``exit_progress_m`` along the field
 *and* stands on ground cheaper than ``exit_cost``, with no crossing of costly
 ground next on the path (ending it in the middle of, or just before, a water
@@ -121,9 +126,11 @@ class RecoveryConfig:
             back from the path.
         spin_lookahead_m, spin_above_rad, spin_below_m_s: a recovering vehicle slower
             than ``spin_below_m_s`` turns in place toward the path point this far ahead
-            (metres) while it faces more than this angle (radians) away from it.
+            (metres), or at level 3 toward its back-off point, while it faces more than
+            this angle (radians) away from it.
         slow_after_s, slow_below: the semantic kinds start a recovery once they have
-            chosen to fly below ``slow_below`` x cruise speed, without speeding up,
+            chosen to fly below ``slow_below`` x cruise speed, without speeding up
+            (a command at least half a period's acceleration above the current speed),
             for this long (seconds), away from the goal.
         costly_ahead_m, costly_min_m: level 1 becomes level 2 when at least
             ``costly_min_m`` of the path's next ``costly_ahead_m`` metres lie on
@@ -459,13 +466,18 @@ def _next_detour(
     return detour_point(pmap, here, goal, _detour_side(detours, rec), rec)
 
 
+def _bearing_off(v: DwaState, target: tuple[float, float]) -> float:
+    """The target's bearing from the vehicle minus its yaw, radians in (-pi, pi]."""
+    bearing = math.atan2(target[1] - v.east_m, target[0] - v.north_m)
+    return math.atan2(math.sin(bearing - v.yaw_rad), math.cos(bearing - v.yaw_rad))
+
+
 def _rotate_toward(
     decision: DwaResult, v: DwaState, target: tuple[float, float], cfg: DwaConfig
 ) -> DwaResult:
     """Nothing admissible: turn in place toward the target, within one period's yaw
     acceleration, instead of hovering facing the same way."""
-    bearing = math.atan2(target[1] - v.east_m, target[0] - v.north_m)
-    err = math.atan2(math.sin(bearing - v.yaw_rad), math.cos(bearing - v.yaw_rad))
+    err = _bearing_off(v, target)
     step = cfg.max_yaw_accel_rad_s2 * cfg.dt_s
     wanted = max(-cfg.max_yawrate_rad_s, min(cfg.max_yawrate_rad_s, err / cfg.dt_s))
     w = max(v.yawrate_rad_s - step, min(v.yawrate_rad_s + step, wanted))
@@ -567,6 +579,17 @@ def step(
         if abs(off) > rec.spin_above_rad:
             decision = _rotate_toward(decision, v, near, local)
             spinning = True
+    elif (
+        level == 3
+        and max(v.speed_m_s, decision.speed_m_s) < rec.spin_below_m_s
+        and abs(_bearing_off(v, target)) > rec.spin_above_rad
+    ):
+        # Backing off or going round from a standstill, pressed against what stopped
+        # it: the rollouts that move close in on it, and the turn the critics choose
+        # slows as it nears the heading (the heading critic scores a rollout's end, so
+        # a constant turn rate of what is left over the horizon wins), never reaching
+        # the heading that would leave the edge. Turn at the full rate first.
+        decision = _rotate_toward(decision, v, target, local)
     elapsed = clock() - t0
     adapted = False
     if cfg.adapt_budget:
@@ -594,7 +617,9 @@ def step(
         level == 0
         and cfg.kind != "dwa"
         and decision.speed_m_s < rec.slow_below * local.max_speed_m_s
-        and decision.speed_m_s <= v.speed_m_s + 1e-6
+        # Speeding up is a command that uses at least half of a period's acceleration:
+        # a hover's commands jitter by less than that about the speed it holds.
+        and decision.speed_m_s < v.speed_m_s + 0.5 * local.max_accel_m_s2 * local.dt_s
         and goal_dist > 2.0 * cfg.goal_tolerance_m
     )
     if dawdles:

@@ -10,7 +10,7 @@ import pytest
 
 from companion.cli import main
 from companion.core.sitemap import load_world
-from companion.planning.planner import PlannerConfig
+from companion.planning.planner import PlannerConfig, RecoveryConfig
 from mission.model import parse_mission
 from simtools.cli import default_worlds
 from simtools.offline import evaluate, mission_obstacles, prepare_site
@@ -95,10 +95,14 @@ def test_mission_geofence_and_no_fly_become_obstacles() -> None:
 @pytest.mark.parametrize("world", sorted(PAIRS))
 def test_no_flight_on_a_default_world_stalls(world: str) -> None:
     site = prepare_site(load_world(_world(world)), "default")
+    alone = PlannerConfig(recovery=RecoveryConfig(global_path=False))
     for start, goal in PAIRS[world]:
         dwa = None
-        for kind in ("dwa", "semantic-dwa", "hierarchical"):
-            report = evaluate(site, start, goal, kind, max_time_s=400.0, dwa=dwa)
+        for kind in ("dwa", "semantic-dwa", "hierarchical", "semantic-dwa-alone"):
+            if kind == "semantic-dwa-alone":  # no global search anywhere
+                report = evaluate(site, start, goal, "semantic-dwa", 400.0, dwa=dwa, config=alone)
+            else:
+                report = evaluate(site, start, goal, kind, max_time_s=400.0, dwa=dwa)
             dwa, f = report.dwa, report.flight
             where = (world, start, goal, kind)
             assert f.reached, where

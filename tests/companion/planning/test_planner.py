@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -273,3 +275,56 @@ def test_detours_stop_after_both_sides_were_tried(done: int, detour: bool):
     assert out.state.detours == done + detour
     if not detour:
         assert out.state.back_off_to == (38.0, 40.0)  # the trail point 5 m+ behind
+
+
+def test_a_hover_whose_commands_jitter_is_a_dawdle(monkeypatch: pytest.MonkeyPatch):
+    # A semantic planner that keeps choosing to fly about 0.1 m/s, its commands
+    # alternating a little above and below the speed the vehicle holds: that is a
+    # hover, and the recovery starts after slow_after_s, not after the stall clock's
+    # stuck_after_s (a rule that took every command above the current speed for
+    # speeding up never saw it: Singapore 200,10 -> 200,330 hovered 7.5 s so).
+    real = planner_mod.plan
+    cycle = iter(range(10_000))
+
+    def jittering(*args, **kwargs):
+        decision = real(*args, **kwargs)
+        return replace(decision, speed_m_s=0.05 if next(cycle) % 2 else 0.15)
+
+    monkeypatch.setattr(planner_mod, "plan", jittering)
+    rec = PlannerConfig().recovery
+    cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False)
+    state, started = PlannerState(), None
+    for k in range(40):
+        now = 0.1 * k
+        # Creeping north at 0.1 m/s, enough for the stall clock never to fire here.
+        vehicle = DwaState(10.0 + 0.1 * now, 50.0, 0.0, 0.1)
+        out = step(state, PlannerInputs(vehicle, make_map(100.0, 0.5), (90.0, 50.0), now), cfg)
+        state = out.state
+        if state.recovery_level and started is None:
+            started = now
+    assert started is not None, "the jittering hover never started a recovery"
+    assert started == pytest.approx(rec.slow_after_s, abs=0.25)
+    assert started < rec.stuck_after_s
+
+
+def test_a_back_off_from_a_standstill_turns_at_the_full_rate():
+    # Level 3 with the back-off point behind: the vehicle, stopped, turns toward it at
+    # a rate that grows by a period's yaw acceleration, rather than the critics' turn
+    # that slows as the heading nears (it never left an edge it was pressed against).
+    cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False)
+    dwa = cfg.local
+    state = PlannerState(
+        recovery_level=3, back_off_to=(0.0, 50.0), back_off_since_s=0.0, best_togo_s=0.0
+    )
+    yawrate = 0.0
+    rates = []
+    for k in range(10):
+        vehicle = DwaState(10.0, 50.0, 0.0, 0.0, yawrate)
+        out = step(state, PlannerInputs(vehicle, make_map(100.0, 0.5), (90.0, 50.0), 0.1 * k), cfg)
+        assert out.recovery_level == 3
+        assert out.decision.speed_m_s == 0.0
+        yawrate = out.decision.yawrate_rad_s
+        rates.append(abs(yawrate))
+    step_rad_s = dwa.max_yaw_accel_rad_s2 * dwa.dt_s
+    assert rates[:5] == pytest.approx([step_rad_s * (k + 1) for k in range(5)])
+    assert rates[-1] == pytest.approx(dwa.max_yawrate_rad_s)
