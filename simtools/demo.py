@@ -46,8 +46,11 @@ DEFAULT_WORLD_HOME_NE_M = (10.0, 10.0)
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What the demo flew. Distances in metres. ``broker_url``: the MQTT broker of
-    the flight (the one given, or the local one the demo started)."""
+    """What the demo flew. Distances in metres. ``setpoints_at_vehicle``: every
+    setpoint the relay passed on to the vehicle, stamped with the kernel's receive
+    time at the relay (local monotonic seconds; over loopback, when the companion's
+    MAVLink library sent it). ``broker_url``: the MQTT broker of the flight (the one
+    given, or the local one the demo started)."""
 
     run: RunResult
     reached: bool

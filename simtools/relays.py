@@ -81,15 +81,28 @@ class _LoopThread:
         self.loop.close()
 
 
-def _arrival_monotonic_s(ancillary: list[tuple[int, int, bytes]]) -> float:
+def _realtime_minus_monotonic_s(tries: int = 5) -> float:
+    """CLOCK_REALTIME - CLOCK_MONOTONIC, seconds: of a few monotonic/real/monotonic
+    readings, the one whose two monotonic readings lie closest (a thread switched out
+    between them would put that switch into the offset)."""
+    best_width, best = math.inf, 0.0
+    for _ in range(tries):
+        before = time.monotonic()
+        real = time.time()
+        after = time.monotonic()
+        if after - before < best_width:
+            best_width, best = after - before, real - 0.5 * (before + after)
+    return best
+
+
+def _arrival_monotonic_s(ancillary: list[tuple[int, int, bytes]], offset_s: float) -> float:
     """The kernel's receive stamp of a datagram (CLOCK_REALTIME) on the monotonic
-    clock; the time now where the kernel attached none."""
+    clock, through ``offset_s`` (realtime - monotonic); the time now where the kernel
+    attached none."""
     for level, kind, data in ancillary:
         if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
             sec, nsec = (int(x) for x in _TIMESPEC.unpack_from(data))
-            # Both clocks read back to back: the offset is good to a microsecond, and a
-            # wall-clock step between the receive and now is not a case a test meets.
-            return sec + 1e-9 * nsec - (time.time() - time.monotonic())
+            return sec + 1e-9 * nsec - offset_s
     return time.monotonic()
 
 
@@ -120,6 +133,7 @@ class UdpRelay:
         self._to_companion: _SocketSender | None = None
         self._to_vehicle: asyncio.DatagramTransport | None = None
         self._companion_sock: socket.socket | None = None
+        self._clock_offset_s = 0.0
 
     def _cut(self) -> bool:
         return time.monotonic() < self._cut_until
@@ -150,6 +164,9 @@ class UdpRelay:
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
         self._companion_sock = sock
+        # Taken once: NTP slews both clocks alike, and a wall-clock step during a
+        # flight test is not a case one meets.
+        self._clock_offset_s = _realtime_minus_monotonic_s()
         self._to_companion = _SocketSender(sock)
         loop.add_reader(sock.fileno(), self._drain_companion)
 
@@ -163,9 +180,9 @@ class UdpRelay:
                 data, ancillary, _, _ = sock.recvmsg(65535, socket.CMSG_SPACE(_TIMESPEC.size))
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:  # closed under us, or an ICMP error from a previous send
+            except OSError:  # closed under us (close() runs on this loop, so only then)
                 return
-            arrived_s = _arrival_monotonic_s(ancillary)
+            arrived_s = _arrival_monotonic_s(ancillary, self._clock_offset_s)
             if arrived_s < self._cut_until or self._vehicle_addr is None:
                 continue
             self._note(data, arrived_s)
@@ -188,7 +205,8 @@ class UdpRelay:
                     )
 
     def cut(self, duration_s: float) -> None:
-        """Drop every datagram both ways for ``duration_s`` from now."""
+        """Drop every datagram both ways for ``duration_s`` from now: toward the vehicle
+        by the kernel's receive time, toward the companion by the time it is read."""
         self._cut_until = time.monotonic() + duration_s
 
     def close(self) -> None:

@@ -55,9 +55,10 @@ too short to see past a ridge of the field, e.g. the nearest way off a road
 that lies to its side, and one that dawdled faces the way it came, not the
 path's way. A spin holds the stall clock for the first ``stuck_after_s`` of a
 level only (a spin that never lines up must not hide a stall). A back-off or
-detour (level 3) from a near standstill likewise turns toward its point at the
-full rate first: pressed against what stopped it, the rollouts that move close
-in on it, and the critics' turn slows as the heading nears.
+detour (level 3) slower than ``spin_below_m_s`` likewise turns toward its point
+at the full rate first (its time limit allows for a half turn): pressed
+against what stopped it, the rollouts that move close in on it, and the
+critics' turn slows as the heading nears.
 A recovery ends once the vehicle has made ``exit_progress_m`` along the field
 *and* stands on ground cheaper than ``exit_cost``, with no crossing of costly
 ground next on the path (ending it in the middle of, or just before, a water
@@ -475,8 +476,9 @@ def _bearing_off(v: DwaState, target: tuple[float, float]) -> float:
 def _rotate_toward(
     decision: DwaResult, v: DwaState, target: tuple[float, float], cfg: DwaConfig
 ) -> DwaResult:
-    """Nothing admissible: turn in place toward the target, within one period's yaw
-    acceleration, instead of hovering facing the same way."""
+    """Turn in place toward the target at up to the full rate, within one period's
+    yaw acceleration (nothing admissible, or a slow recovery's spin), instead of
+    hovering facing the same way."""
     err = _bearing_off(v, target)
     step = cfg.max_yaw_accel_rad_s2 * cfg.dt_s
     wanted = max(-cfg.max_yawrate_rad_s, min(cfg.max_yawrate_rad_s, err / cfg.dt_s))
@@ -584,7 +586,7 @@ def step(
         and max(v.speed_m_s, decision.speed_m_s) < rec.spin_below_m_s
         and abs(_bearing_off(v, target)) > rec.spin_above_rad
     ):
-        # Backing off or going round from a standstill, pressed against what stopped
+        # Backing off or going round slowly, pressed against what stopped
         # it: the rollouts that move close in on it, and the turn the critics choose
         # slows as it nears the heading (the heading critic scores a rollout's end, so
         # a constant turn rate of what is left over the horizon wins), never reaching
@@ -660,11 +662,12 @@ def step(
     elif level == 3:
         assert back_off_to is not None
         arrived = math.hypot(back_off_to[0] - here[0], back_off_to[1] - here[1]) < 1.5
-        # A detour turns away from what blocks it first, then flies detour_m.
-        allowed_s = rec.stuck_after_s + (
-            rec.detour_m / local.max_speed_m_s + math.pi / local.max_yawrate_rad_s
-            if detouring
-            else 0.0
+        # A slow vehicle turns toward its point first (a half turn at most), and a
+        # detour then flies detour_m.
+        allowed_s = (
+            rec.stuck_after_s
+            + math.pi / local.max_yawrate_rad_s
+            + (rec.detour_m / local.max_speed_m_s if detouring else 0.0)
         )
         if arrived or back_off_since is None or now - back_off_since > allowed_s:
             was_detour = detouring

@@ -18,7 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from simtools.demo import free_port
 from simtools.relays import UdpRelay
 
-# A companion (udpin) that waits for the vehicle's first datagram through the relay,
+# A companion (udpin) that binds its port (and says so), waits for the vehicle's first
+# datagram through the relay,
 # then sends a SET_POSITION_TARGET_LOCAL_NED every 50 ms back to where it came from.
 SENDER = textwrap.dedent(
     """
@@ -28,6 +29,7 @@ SENDER = textwrap.dedent(
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", port))
     s.settimeout(10.0)
+    print("ready", flush=True)
     _, relay = s.recvfrom(2048)
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     print("go", flush=True)
@@ -67,9 +69,9 @@ def start_sender(companion_port: int, count: int) -> subprocess.Popen[str]:
 def connect(vehicle: socket.socket, relay: UdpRelay, count: int) -> subprocess.Popen[str]:
     """Start the sender, then let the vehicle's first datagram reach it through the relay."""
     sender = start_sender(relay.companion_port, count)
-    time.sleep(0.5)  # the sender binds its port before the vehicle's first datagram
+    assert sender.stdout is not None and sender.stdout.readline().strip() == "ready"
     vehicle.sendto(heartbeat(), ("127.0.0.1", relay.vehicle_port))
-    assert sender.stdout is not None and sender.stdout.readline().strip() == "go"
+    assert sender.stdout.readline().strip() == "go"
     return sender
 
 
@@ -99,7 +101,7 @@ def test_a_relay_that_cannot_read_in_time_still_notes_when_each_setpoint_arrived
     """The relay is a thread of this process. While this process holds its interpreter
     lock (a regular expression that never lets go of it), the relay reads nothing; the
     kernel's receive stamps still give the sender's 50 ms spacing, not the hold (a
-    relay that stamped at read time noted a 283 ms gap here)."""
+    relay that stamped at read time noted a 414 ms gap here)."""
     with UdpRelay(free_port(), free_port()) as relay:
         sender = connect(vehicle, relay, 30)
         time.sleep(0.2)

@@ -102,11 +102,14 @@ def test_stuck_detector_climbs_the_levels_then_backs_off():
 def test_level_3_backs_off_along_the_trail_then_commits_again():
     # Stuck at level 2 with a trail that came from the south: level 3 heads for the
     # most recent trail point at least back_off_m away, exposure off, flagged stuck,
-    # and gives the crossing another go (level 2) after stuck_after_s.
-    rec = PlannerConfig().recovery
+    # and gives the crossing another go (level 2) after stuck_after_s plus the time of
+    # a half turn (a slow vehicle turns toward its point first).
+    cfg = PlannerConfig()
+    rec = cfg.recovery
     trail = tuple((0.5 * k, 2.0 + 2.0 * k, 50.0) for k in range(5))  # north 2..10 m
     state = PlannerState(recovery_level=2, best_togo_s=-10.0, trail=trail)
-    outs = _hold("semantic-dwa", rec.stuck_after_s + 0.5, state=state)
+    limit_s = rec.stuck_after_s + np.pi / cfg.dwa.max_yawrate_rad_s
+    outs = _hold("semantic-dwa", limit_s + 0.5, state=state)
     assert outs[0].state.recovery_level == 3
     assert outs[0].state.back_off_to == (4.0, 50.0)
     assert outs[1].recovery_level == 3 and outs[1].stuck
@@ -328,3 +331,26 @@ def test_a_back_off_from_a_standstill_turns_at_the_full_rate():
     step_rad_s = dwa.max_yaw_accel_rad_s2 * dwa.dt_s
     assert rates[:5] == pytest.approx([step_rad_s * (k + 1) for k in range(5)])
     assert rates[-1] == pytest.approx(dwa.max_yawrate_rad_s)
+
+
+def test_a_back_off_behind_a_stopped_vehicle_is_reached_in_time():
+    # Stopped, facing away from its back-off point 5 m behind: it turns first (a half
+    # turn at 60 deg/s is 3 s), then flies there, within level 3's time limit, which
+    # allows for that turn (stuck_after_s alone was 4 s: it timed out short of the point).
+    cfg = PlannerConfig(kind="dwa", adapt_budget=False)
+    point = (5.0, 50.0)
+    state = PlannerState(recovery_level=3, back_off_to=point, back_off_since_s=0.0, best_togo_s=0.0)
+    n, e, yaw, v, w = 10.0, 50.0, 0.0, 0.0, 0.0
+    pmap = make_map(100.0, 0.5)
+    for k in range(200):
+        inputs = PlannerInputs(DwaState(n, e, yaw, v, w), pmap, (90.0, 50.0), 0.1 * k)
+        out = step(state, inputs, cfg)
+        state = out.state
+        if state.recovery_level != 3:
+            break
+        # The vehicle flies the command exactly (a unicycle), as the mock's limits allow.
+        v, w = out.decision.speed_m_s, out.decision.yawrate_rad_s
+        yaw += w * 0.1
+        n, e = n + v * 0.1 * np.cos(yaw), e + v * 0.1 * np.sin(yaw)
+    assert state.recovery_level == 2, "level 3 never ended"
+    assert np.hypot(n - point[0], e - point[1]) < 1.5, ((n, e), 0.1 * k)
