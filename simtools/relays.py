@@ -124,6 +124,7 @@ class UdpRelay:
     def __init__(self, vehicle_port: int, companion_port: int) -> None:
         self.vehicle_port = vehicle_port
         self.companion_port = companion_port
+        self._cut_from = 0.0
         self._cut_until = 0.0
         self.setpoints: list[RelayedSetpoint] = []
         self._parser = mavlink.MAVLink(None)
@@ -160,7 +161,9 @@ class UdpRelay:
         # transports drop the ancillary data that carries the kernel's receive stamp.
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if _SO_TIMESTAMPNS is not None:
-            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            # A kernel that refuses it (a sandbox's) leaves the read time to stand in.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
         self._companion_sock = sock
@@ -183,7 +186,9 @@ class UdpRelay:
             except OSError:  # closed under us (close() runs on this loop, so only then)
                 return
             arrived_s = _arrival_monotonic_s(ancillary, self._clock_offset_s)
-            if arrived_s < self._cut_until or self._vehicle_addr is None:
+            # Cut by when it arrived: one that came before the cut and is read during
+            # it passes, as it would have on the link.
+            if self._cut_from <= arrived_s < self._cut_until or self._vehicle_addr is None:
                 continue
             self._note(data, arrived_s)
             if self._to_vehicle is not None:
@@ -207,7 +212,8 @@ class UdpRelay:
     def cut(self, duration_s: float) -> None:
         """Drop every datagram both ways for ``duration_s`` from now: toward the vehicle
         by the kernel's receive time, toward the companion by the time it is read."""
-        self._cut_until = time.monotonic() + duration_s
+        self._cut_from = time.monotonic()
+        self._cut_until = self._cut_from + duration_s
 
     def close(self) -> None:
         if self._thread is None:

@@ -115,6 +115,8 @@ def test_level_3_backs_off_along_the_trail_then_commits_again():
     assert outs[1].recovery_level == 3 and outs[1].stuck
     assert outs[1].target_ne_m == (4.0, 50.0)
     assert outs[-1].state.recovery_level == 2 and not outs[-1].stuck
+    back_to_2 = next(i for i, o in enumerate(outs[1:], 1) if o.state.recovery_level == 2)
+    assert back_to_2 * 0.1 == pytest.approx(limit_s, abs=0.25)
 
 
 def test_hierarchical_goes_straight_to_level_2():
