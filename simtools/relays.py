@@ -114,7 +114,7 @@ class _SocketSender:
         self._sock = sock
 
     def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
-        with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
+        with contextlib.suppress(OSError):  # BlockingIOError included
             self._sock.sendto(data, addr)
 
 

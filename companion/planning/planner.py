@@ -576,9 +576,7 @@ def step(
         # ridge of the field (an exit from costly ground that lies to the side). Turn
         # toward where the path leaves first, then fly (Nav2's spin).
         near = lookahead_point(path, here, rec.spin_lookahead_m)
-        bearing = math.atan2(near[1] - here[1], near[0] - here[0])
-        off = math.atan2(math.sin(bearing - v.yaw_rad), math.cos(bearing - v.yaw_rad))
-        if abs(off) > rec.spin_above_rad:
+        if abs(_bearing_off(v, near)) > rec.spin_above_rad:
             decision = _rotate_toward(decision, v, near, local)
             spinning = True
     elif (
