@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from companion.core.sitemap import World
 from companion.core.taxonomy import CLASSES, PALETTE_RGB
@@ -15,7 +16,9 @@ def show(world: World, out: Path, max_side_px: int = 800) -> None:
     scale = min(1.0, max_side_px / max(world.labels.shape))
     size = (int(world.labels.shape[1] * scale), int(world.labels.shape[0] * scale))
     ortho = cv2.resize(world.ortho, size, interpolation=cv2.INTER_AREA)
-    labels = cv2.resize(world.labels, size, interpolation=cv2.INTER_NEAREST)
+    labels: npt.NDArray[np.uint8] = cv2.resize(
+        world.labels, size, interpolation=cv2.INTER_NEAREST
+    ).astype(np.uint8, copy=False)
     coloured = PALETTE_RGB[labels]
     present = [c for c in CLASSES if (world.labels == c.index).any()]
     legend = np.full((size[1], 210, 3), 255, np.uint8)

@@ -127,7 +127,8 @@ class GridSpec:
 
     def north_up_row(self, i: npt.ArrayLike) -> IntArray:
         """Image row, in a north-up image of this grid, of cell row ``i``."""
-        return (self.rows - 1 - np.asarray(i)).astype(np.intp)
+        row: IntArray = (self.rows - 1 - np.asarray(i)).astype(np.intp)
+        return row
 
     def north_up_pixel_to_ground(self) -> FloatArray:
         """A (3x3): ground (north, east, 1), metres, = A @ (column, row, 1) of a north-up image,

@@ -188,7 +188,10 @@ def integrate(
 
     def fused(old: F32, observed: npt.NDArray[Any]) -> F32:
         # One observation per cell per frame: the frame's mean for that cell.
-        return (old * keep + np.where(seen, observed / safe, 0.0).reshape(shape)).astype(np.float32)
+        out: F32 = (old * keep + np.where(seen, observed / safe, 0.0).reshape(shape)).astype(
+            np.float32
+        )
+        return out
 
     return replace(
         cmap,
