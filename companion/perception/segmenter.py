@@ -16,7 +16,6 @@ companion.perception.segmenter import Segmenter`` leaves torch unloaded.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -26,18 +25,12 @@ import numpy.typing as npt
 
 from companion.errors import ConfigError, ModelError
 from companion.perception.data import normalise
+from companion.perception.model_info import ModelInfo
 
 Backend = Literal["torch", "onnx"]
 
 ONNX_TOLERANCE = 1e-3
 """Largest |logit| difference allowed between the torch and ONNX Runtime outputs."""
-
-
-@dataclass(frozen=True)
-class ModelInfo:
-    arch: str
-    num_classes: int
-    input_hw: tuple[int, int]
 
 
 class Segmenter:

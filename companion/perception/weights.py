@@ -13,8 +13,8 @@ from pathlib import Path
 import torch
 
 from companion.errors import ModelError
+from companion.perception.model_info import ModelInfo
 from companion.perception.models import build
-from companion.perception.segmenter import ModelInfo
 
 
 def load_weights(path: Path) -> tuple[ModelInfo, torch.nn.Module]:
