@@ -39,7 +39,9 @@ def _float(rng: random.Random, double: bool) -> float:
         return rng.choice(_FLOATS)
     value = rng.uniform(-1e4, 1e4) * 10 ** rng.randint(-6, 6)
     # Through float32 where the wire carries float32, so that pack() never overflows.
-    return value if double else struct.unpack("<f", struct.pack("<f", max(-3e38, min(3e38, value))))[0]
+    if double:
+        return value
+    return float(struct.unpack("<f", struct.pack("<f", max(-3e38, min(3e38, value))))[0])
 
 
 def _value(rng: random.Random, kind: str) -> Any:
