@@ -37,7 +37,7 @@ _FLOATS = (math.nan, math.inf, -math.inf, 0.0, -0.0, 1e38, -1e38, 1e-38)
 def _float(rng: random.Random, double: bool) -> float:
     if rng.random() < 0.2:
         return rng.choice(_FLOATS)
-    value = rng.uniform(-1e4, 1e4) * 10 ** rng.randint(-6, 6)
+    value: float = rng.uniform(-1e4, 1e4) * 10.0 ** rng.randint(-6, 6)
     # Through float32 where the wire carries float32, so that pack() never overflows.
     if double:
         return value
