@@ -80,13 +80,24 @@ def install_mavsdk_log_bridge() -> None:
     with _bridge_lock:
         if _bridge_installed:
             return
-        from mavsdk.logging import log_subscribe
+        from mavsdk import logging as mavsdk_logging
 
-        def forward(level: Any, message: str, file: str | None, line: int) -> bool:
-            mavsdk_log.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message)
+        def forward(level: int, message: bytes | None, file: Any, line: int, user: Any) -> bool:
+            # Decoded here, leniently: mavsdk.logging.log_subscribe decodes strictly, so
+            # a peer's STATUSTEXT that is not UTF-8 made its wrapper fail, print the error
+            # and hand the line back to MAVSDK, which printed it to stdout (seen with
+            # fuzzed bytes on the link). A ctypes callback must never raise.
+            try:
+                text = message.decode("utf-8", "replace") if message else ""
+                mavsdk_log.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", text)
+            except Exception:  # nothing may escape into native code
+                pass
             return True  # handled: MAVSDK prints nothing itself
 
-        log_subscribe(forward)
+        callback = mavsdk_logging.LogCallback(forward)
+        # Kept alive where mavsdk keeps its own (the native side holds a bare pointer).
+        mavsdk_logging._log_callback_ref = callback
+        mavsdk_logging._cmavsdk_lib.mavsdk_log_subscribe(callback, None)
         _bridge_installed = True
 
 

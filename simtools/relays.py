@@ -209,6 +209,12 @@ class UdpRelay:
                         )
                     )
 
+    def inject(self, data: bytes) -> None:
+        """Send ``data`` to the companion as one datagram from the vehicle's side (a
+        noisy or hostile link: fuzzing). Safe from any thread."""
+        if self._to_companion is not None:
+            self._to_companion.sendto(data, ("127.0.0.1", self.companion_port))
+
     def cut(self, duration_s: float) -> None:
         """Drop every datagram both ways for ``duration_s`` from now: toward the vehicle
         by the kernel's receive time, toward the companion by the time it is read."""

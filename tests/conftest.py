@@ -48,6 +48,7 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
 _SERIAL_MODULES = (
     "tests/simtools/test_demo.py",
     "tests/companion/runtime/test_flights.py",
+    "tests/companion/runtime/test_link_fuzz_flight.py",
     "tests/companion/mqtt/test_service_flight.py",
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
