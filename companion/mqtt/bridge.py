@@ -32,6 +32,7 @@ from companion.mqtt.control import MissionControl
 from companion.mqtt.messages import (
     QOS_RELIABLE,
     CommandAck,
+    FieldErrorInfo,
     MissionAck,
     PayloadError,
     Status,
@@ -225,13 +226,26 @@ class MqttBridge:
             correlation = getattr(props, "CorrelationData", None) if props else None
             ack: MissionAck | CommandAck
             if topic == self.topics.upload:
-                ack = await self.control.upload(bytes(data))
                 fixed = self.topics.mission_ack
             elif topic == self.topics.command:
-                ack = self._command(bytes(data))
                 fixed = self.topics.command_ack
             else:
                 continue
+            try:
+                if topic == self.topics.upload:
+                    ack = await self.control.upload(bytes(data))
+                else:
+                    ack = self._command(bytes(data))
+            except Exception as exc:
+                # A request the bridge could not handle is refused, loudly, and the
+                # bridge lives on: it shares the task group of the flight in progress.
+                log.exception("mqtt: %s: handling a %d-byte request failed", topic, len(data))
+                reason = f"internal error: {exc.__class__.__name__}"
+                ack = (
+                    MissionAck(False, None, None, (FieldErrorInfo("<document>", reason),))
+                    if topic == self.topics.upload
+                    else CommandAck(None, False, reason)
+                )
             body = encode(ack)
             self.publish(fixed, body, correlation=correlation)
             if response_topic:

@@ -198,12 +198,20 @@ class PayloadError(ValueError):
         self.reason = reason
 
 
-def parse_command(payload: bytes) -> CommandRequest:
-    """A ``command`` payload; PayloadError names what is wrong."""
+def _json(payload: bytes) -> Any:
+    """``payload`` as JSON; PayloadError when it is not (nesting too deep for the
+    decoder included: a RecursionError would otherwise escape into the bridge)."""
     try:
-        data = json.loads(payload)
+        return json.loads(payload)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PayloadError(f"not JSON: {exc}") from exc
+    except RecursionError:
+        raise PayloadError("not JSON: nested too deep") from None
+
+
+def parse_command(payload: bytes) -> CommandRequest:
+    """A ``command`` payload; PayloadError names what is wrong."""
+    data = _json(payload)
     if not isinstance(data, dict):
         raise PayloadError("must be a JSON object")
     unknown = sorted(set(data) - {"command", "mission_id", "id"})
@@ -241,8 +249,8 @@ def encode(message: Any) -> bytes:
 def command_id(payload: bytes) -> str | int | None:
     """The ``id`` of a command that failed to parse, when it has one (for the ack)."""
     try:
-        data = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError):
+        data = _json(payload)
+    except PayloadError:
         return None
     value = data.get("id") if isinstance(data, dict) else None
     return value if isinstance(value, str | int) and not isinstance(value, bool) else None
