@@ -11,7 +11,8 @@ import numpy.typing as npt
 from companion.core.grid import cell_index
 from companion.core.sitemap import World
 from companion.errors import ConfigError
-from companion.runtime.flightlog import STATS_CHANNEL, LogRecord, decode_png_b64
+from companion.runtime.flightlog import LogRecord
+from companion.runtime.flightlog_schema import STATS_CHANNEL, decode_png_b64
 
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]

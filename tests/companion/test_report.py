@@ -21,7 +21,8 @@ from companion.report import (
     summarise,
     write_report,
 )
-from companion.runtime.flightlog import FlightLog, LogRecord, encode_png_b64, read_log
+from companion.runtime.flightlog import FlightLog, LogRecord, read_log
+from companion.runtime.flightlog_schema import encode_png_b64
 from tests.worlds import flat_world
 
 # The flight: 30 m north, then 40 m east, at 2 m/s sampled at 10 Hz (0.2 m steps).

@@ -121,7 +121,7 @@ def check_final_map(records: list[Any]) -> None:
     import numpy as np
 
     from companion.core.sitemap import load_world
-    from companion.runtime.flightlog import decode_png_b64
+    from companion.runtime.flightlog_schema import decode_png_b64
 
     last = max((r for r in records if r.channel == "/costmap"), key=lambda r: r.time_s)
     p = last.payload

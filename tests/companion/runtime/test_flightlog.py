@@ -15,16 +15,14 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from companion.runtime import flightlog
-from companion.runtime.flightlog import (
+from companion.runtime import flightlog_schema
+from companion.runtime.flightlog import FlightLog, LogRecord, read_log
+from companion.runtime.flightlog_schema import (
     CHANNELS,
     SCHEMAS,
     STATS_CHANNEL,
-    FlightLog,
-    LogRecord,
     decode_png_b64,
     encode_png_b64,
-    read_log,
 )
 
 # The names the rest of the application writes; renaming one breaks its producers.
@@ -114,7 +112,7 @@ def plain(value: Any) -> Any:
 
 def test_the_channels_are_the_documented_ones() -> None:
     assert set(CHANNELS) == EXPECTED_CHANNELS
-    doc = flightlog.__doc__ or ""
+    doc = flightlog_schema.__doc__ or ""
     for channel, schema in SCHEMAS.items():
         assert f"``{channel}``" in doc, f"{channel} missing from the module's table"
         assert schema["type"] == "object"
