@@ -24,8 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, planning_map_from_cost
-from companion.planning.costs import get_profile
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import get_profile
+from companion.mapping.inflation import planning_map_from_cost
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.dwa import DwaConfig, DwaState, dynamic_window, plan, sample_controls
 from companion.planning.dwa_reference import plan_loop
 from companion.planning.global_planner import GlobalConfig, cost_to_go

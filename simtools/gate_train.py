@@ -3,7 +3,7 @@
 Each flight: a random start, altitude 20-40 m, speed 2-6 m/s, a heading that
 wanders (turning back at the world's edge), a frame every ``frame_interval_s``.
 Frames are rendered with camera effects; their labels come from
-:func:`companion.perception.gate.keyframe_label` with the frame's true classes,
+:func:`companion.mapping.keyframe_label.keyframe_label` with the frame's true classes,
 following the oracle policy (the map holds exactly the frames labelled "yes").
 Every fourth flight is held out for the reported scores.
 """
@@ -23,16 +23,12 @@ import numpy.typing as npt
 import torch
 
 from companion.core.camera_model import CameraModel, Pose
-from companion.perception.gate import (
-    GateConfig,
-    GateWeights,
-    LabelRule,
-    gate_features,
-    keyframe_label,
-    pooled_patches,
-)
-from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
-from companion.planning.costs import PROFILES, get_profile
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import PROFILES, get_profile
+from companion.mapping.fusion import empty_costmap
+from companion.mapping.keyframe_label import LabelRule, keyframe_label
+from companion.perception.gate import GateConfig, GateWeights, gate_features, pooled_patches
 
 
 @dataclass(frozen=True)

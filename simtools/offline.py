@@ -13,15 +13,12 @@ import numpy.typing as npt
 
 from companion.core.grid import from_north_up
 from companion.core.sitemap import World, load_world
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import CostProfile, get_profile
+from companion.mapping.inflation import planning_map_from_cost
+from companion.mapping.planning_map import PlanningMap
+from companion.mapping.static import height_obstacles, static_layer
 from companion.planning.bound import DEFAULT_K, LowerBound, avoided_share, lower_bound
-from companion.planning.costmap import (
-    CostMapConfig,
-    PlanningMap,
-    height_obstacles,
-    planning_map_from_cost,
-    static_layer,
-)
-from companion.planning.costs import CostProfile, get_profile
 from companion.planning.dwa import DwaConfig
 from companion.planning.planner import PlannerConfig, RecoveryConfig
 from mission.model import Mission, Point

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core.grid import GridSpec
-from companion.planning.costmap import PlanningMap
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.dwa import DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState

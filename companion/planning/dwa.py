@@ -28,8 +28,8 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.errors import ConfigError
+from companion.mapping.planning_map import PlanningMap, sample_clearance_cost
 from companion.planning import critics as critic_mod
-from companion.planning.costmap import PlanningMap, sample_clearance_cost
 from companion.planning.critics import OBJECTIVES, CriticInputs, CriticWeights, objective_weights
 from companion.planning.global_planner import CostToGo
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from companion.core.grid import cell_index_scalar
-from companion.planning.costmap import PlanningMap
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.dwa import DwaConfig, DwaState
 from companion.planning.global_planner import CostToGo
 

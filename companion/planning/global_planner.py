@@ -31,8 +31,9 @@ import numpy.typing as npt
 from scipy import ndimage
 from skimage.graph import MCP_Geometric
 
+from companion.core.grid import GridSpec
 from companion.errors import ConfigError
-from companion.planning.costmap import GridSpec, PlanningMap
+from companion.mapping.planning_map import PlanningMap
 
 Array = npt.NDArray[np.float64]
 

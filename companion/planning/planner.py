@@ -90,7 +90,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.errors import ConfigError
-from companion.planning.costmap import (
+from companion.mapping.planning_map import (
     PlanningMap,
     map_changed_fraction,
     sample,

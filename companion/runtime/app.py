@@ -40,24 +40,21 @@ import numpy.typing as npt
 
 from companion.core.camera_model import Pose
 from companion.core.geodesy import geodetic_to_ned, ned_to_geodetic
+from companion.core.grid import GridSpec
 from companion.core.sitemap import World, load_world
 from companion.core.taxonomy import class_index
 from companion.errors import CompanionError, ConfigError, LinkError
 from companion.frame_source import Frame, FrameSource, open_frame_source
 from companion.link import LinkConfig, VehicleLink
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import CostProfile, get_profile
+from companion.mapping.fusion import CostMap, empty_costmap
+from companion.mapping.inflation import to_planning_map
+from companion.mapping.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.mapping.planning_map import PlanningMap
+from companion.mapping.static import static_layer
 from companion.perception.gate import GateWeights
-from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
 from companion.perception.segmenter import Segmenter
-from companion.planning.costmap import (
-    CostMap,
-    CostMapConfig,
-    GridSpec,
-    PlanningMap,
-    empty_costmap,
-    static_layer,
-    to_planning_map,
-)
-from companion.planning.costs import CostProfile, get_profile
 from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaState
 from companion.planning.global_planner import GlobalConfig

@@ -33,17 +33,14 @@ import numpy.typing as npt
 
 from companion.core.camera_model import CameraModel, Pose, ground_intersections
 from companion.core.sitemap import World
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import CostProfile, get_profile
+from companion.mapping.fusion import empty_costmap
+from companion.mapping.inflation import planning_map_from_cost, to_planning_map
+from companion.mapping.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.mapping.planning_map import PlanningMap
 from companion.perception.gate import GateWeights
-from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
 from companion.planning.bound import DEFAULT_K, LowerBound, lower_bound
-from companion.planning.costmap import (
-    CostMapConfig,
-    PlanningMap,
-    empty_costmap,
-    planning_map_from_cost,
-    to_planning_map,
-)
-from companion.planning.costs import CostProfile, get_profile
 from companion.planning.dwa import DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState
 from companion.planning.planner import step as planner_step

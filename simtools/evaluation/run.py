@@ -212,7 +212,7 @@ def gate_data_config(raw: dict[str, Any]) -> Any:
     """The gate's training data configuration rebuilt from EVERY field saved in its
     metadata (``meta.data_config``), so that its held-out flights are the ones it was
     scored on; a missing or unknown field is an error, not a default."""
-    from companion.perception.gate import LabelRule
+    from companion.mapping.keyframe_label import LabelRule
     from simtools.gate_train import GateDataConfig
 
     names = {f.name for f in fields(GateDataConfig)}

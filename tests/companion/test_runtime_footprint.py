@@ -51,8 +51,8 @@ def test_segmenter_import_and_onnx_inference_leave_torch_out() -> None:
 def test_runtime_modules_and_cli_parser_leave_torch_and_the_mock_out() -> None:
     result = _probe(
         "import companion.cli, companion.link, companion.frame_source\n"
-        "import companion.perception.pipeline, companion.perception.gate\n"
-        "import companion.planning.planner, companion.planning.costmap\n"
+        "import companion.mapping.pipeline, companion.perception.gate\n"
+        "import companion.planning.planner, companion.mapping.fusion, companion.mapping.inflation\n"
         "import companion.runtime.app, companion.runtime.mission_runner\n"
         "import companion.runtime.flightlog, companion.report\n"
         "import mission.model",

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from companion.core.sitemap import load_world
-from companion.planning.costs import PROFILES
+from companion.mapping.costs import PROFILES
 from companion.planning.critics import CriticWeights
 from companion.runtime.config import FailsafeConfig
 from mission.cli import main as mission_main

@@ -12,7 +12,7 @@ from companion.core.grid import from_north_up
 from companion.core.reliability import SITES
 from companion.core.sitemap import load_world, save_world
 from companion.core.taxonomy import INDEX
-from companion.planning.costs import get_profile
+from companion.mapping.costs import get_profile
 from simtools.simulate import over_unreliable, path_lengths
 from sitl_mock.worldgen import generate
 from tests.worlds import flat_world

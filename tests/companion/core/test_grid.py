@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.core.grid import GridSpec, cell_index, cell_index_scalar, from_north_up
-from companion.planning.costmap import PlanningMap, sample, sample_clearance_cost
+from companion.mapping.planning_map import PlanningMap, sample, sample_clearance_cost
 from companion.planning.dwa_reference import _lookup
 from tests.worlds import flat_world
 

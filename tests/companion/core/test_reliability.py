@@ -6,7 +6,7 @@ import pytest
 
 from companion.core.reliability import DEFAULT_SITE, DEFAULT_UNRELIABLE, SiteReliability, site
 from companion.core.taxonomy import INDEX
-from companion.planning.costs import PROFILES
+from companion.mapping.costs import PROFILES
 
 
 def test_the_default_is_the_papers() -> None:

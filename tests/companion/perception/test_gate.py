@@ -1,4 +1,4 @@
-"""The keyframe gate: the paper's structure, its numpy form, and the label rule."""
+"""The keyframe gate: the paper's structure and its numpy form."""
 
 from __future__ import annotations
 
@@ -7,18 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from companion.core.camera_model import CameraModel, Pose
-from companion.perception.gate import (
-    GateConfig,
-    GateWeights,
-    LabelRule,
-    gate_features,
-    keyframe_label,
-    pooled_patches,
-)
+from companion.perception.gate import GateConfig, GateWeights, gate_features, pooled_patches
 from companion.perception.gate_torch import KeyframeGate
-from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
-from companion.planning.costs import get_profile
 
 
 def test_torch_gate_is_patch_gap_then_fc_then_sigmoid() -> None:
@@ -80,21 +70,3 @@ def test_gate_weights_round_trip(tmp_path: Path) -> None:
         pooled_patches(np.zeros((48, 64, 3), np.uint8), config.grid_hw), None, config
     )
     assert features.shape == (config.features,)
-
-
-def test_label_rule_new_ground_is_a_keyframe_the_same_view_again_is_not() -> None:
-    profile = get_profile("default")
-    config = CostMapConfig(half_life_s=None)
-    cmap = empty_costmap(GridSpec.covering(0.0, 0.0, 100.0, 100.0, 1.0))
-    camera = CameraModel(160, 120)
-    labels = np.full((120, 160), 1, np.uint8)  # paved area: far from the 0.5 prior
-    pose = Pose(50.0, 50.0, -20.0)
-    rule = LabelRule()
-    first, cmap = keyframe_label(cmap, labels, pose, camera, profile, config, 0.0, rule)
-    again, same = keyframe_label(cmap, labels, pose, camera, profile, config, 0.5, rule)
-    assert first and not again
-    assert same is cmap  # a frame that is not a keyframe leaves the map alone
-    moved, _ = keyframe_label(
-        cmap, labels, Pose(50.0, 80.0, -20.0), camera, profile, config, 1.0, rule
-    )
-    assert moved

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.planning.costmap import CostMapConfig, GridSpec, PlanningMap, planning_map_from_cost
-from companion.planning.costs import get_profile
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import get_profile
+from companion.mapping.inflation import planning_map_from_cost
+from companion.mapping.planning_map import PlanningMap
 
 
 def make_map(

@@ -8,15 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import get_profile
+from companion.mapping.inflation import planning_map_from_cost
+from companion.mapping.planning_map import PlanningMap, map_changed_fraction
 from companion.planning.bound import avoided_share, lower_bound
-from companion.planning.costmap import (
-    CostMapConfig,
-    GridSpec,
-    PlanningMap,
-    map_changed_fraction,
-    planning_map_from_cost,
-)
-from companion.planning.costs import get_profile
 from companion.planning.dwa import DwaState
 from companion.planning.global_planner import (
     GlobalConfig,

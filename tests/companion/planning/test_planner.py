@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from companion.errors import ConfigError
+from companion.mapping.planning_map import sample
 from companion.planning import planner as planner_mod
-from companion.planning.costmap import sample
 from companion.planning.dwa import DwaState
 from companion.planning.planner import (
     PlannerConfig,

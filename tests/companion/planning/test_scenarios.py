@@ -7,13 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.planning.costmap import (
-    CostMapConfig,
-    GridSpec,
-    height_obstacles,
-    planning_map_from_cost,
-)
-from companion.planning.costs import get_profile
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import get_profile
+from companion.mapping.inflation import planning_map_from_cost
+from companion.mapping.static import height_obstacles
 from companion.planning.planner import PlannerConfig, RecoveryConfig
 from simtools.simulate import Flight, fly
 from tests.companion.planning.helpers import band_map

@@ -14,7 +14,7 @@ import pytest
 from companion.core.taxonomy import INDEX
 from companion.errors import ConfigError
 from companion.link import LinkConfig, VehicleLink
-from companion.planning.costs import get_profile
+from companion.mapping.costs import get_profile
 from companion.planning.critics import objective_weights
 from companion.planning.global_planner import GlobalConfig
 from companion.runtime.app import (

@@ -1,9 +1,13 @@
-"""One perception step: keyframe gate -> segmentation -> cost-map update.
+"""One mapping step per camera frame: keyframe gate -> segmentation -> cost-map update.
 
 :func:`perceive` is a pure function of (state, inputs, models, config): it
 returns a new :class:`PerceptionState` and leaves its inputs alone. The models
 are passed in as callables so that the caller decides where they run (a
 worker thread; the event loop only awaits).
+
+The step lives in the map's package, not perception's, because it writes the
+map: perception (the gate, the segmenter) knows nothing of maps, and this step
+takes its outputs.
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core.camera_model import CameraModel, Pose
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import CostProfile
+from companion.mapping.fusion import CostMap, integrate
 from companion.perception.gate import GateWeights
-from companion.planning.costmap import CostMap, CostMapConfig, integrate
-from companion.planning.costs import CostProfile
 
 SegmentFn = Callable[[npt.NDArray[np.uint8]], npt.NDArray[np.uint8]]
 

@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 
 from companion.core.camera_model import CameraModel, Pose
+from companion.core.grid import GridSpec
 from companion.core.sitemap import load_world
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import get_profile
+from companion.mapping.fusion import empty_costmap
+from companion.mapping.pipeline import PerceptionConfig, PerceptionState, perceive
 from companion.perception.gate import GateConfig, GateWeights
-from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
 from companion.perception.segmenter import Segmenter
-from companion.planning.costmap import CostMapConfig, GridSpec, empty_costmap
-from companion.planning.costs import get_profile
 from sitl_mock.render import render
 
 ROOT = Path(__file__).resolve().parents[3]

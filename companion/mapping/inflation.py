@@ -1,0 +1,81 @@
+"""From fused evidence or a labelled site map to a :class:`PlanningMap`.
+
+Obstacles (the static layer and cells whose evidence says obstacle class)
+are inflated by the one safety radius ``CostMapConfig.inflation_m``;
+clearance is the Euclidean distance field to the nearest raw obstacle;
+GPS shadow classes raise the cost of the ground within the profile's reach.
+Pure functions: inputs are never modified.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from companion.core.grid import GridSpec
+from companion.errors import ConfigError
+from companion.mapping.config import CostMapConfig
+from companion.mapping.costs import CostProfile
+from companion.mapping.fusion import CostMap
+from companion.mapping.planning_map import PlanningMap
+
+F32 = npt.NDArray[np.float32]
+BoolGrid = npt.NDArray[np.bool_]
+
+
+def _distance_to(mask: BoolGrid, resolution_m: float) -> F32:
+    """Metres from each cell to the nearest True cell (inf if none)."""
+    if not mask.any():
+        return np.full(mask.shape, np.inf, np.float32)
+    free = (~mask).astype(np.uint8)
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return (dist * resolution_m).astype(np.float32)
+
+
+def planning_map_from_cost(
+    grid: GridSpec,
+    cost: npt.ArrayLike,
+    obstacles: BoolGrid,
+    shadow_sources: BoolGrid | None,
+    profile: CostProfile,
+    config: CostMapConfig,
+) -> PlanningMap:
+    """Inflate obstacles and GPS shadows into a :class:`PlanningMap`."""
+    out = np.asarray(cost, dtype=np.float32).copy()
+    if shadow_sources is not None and shadow_sources.any() and profile.shadow_radius_m > 0:
+        near = _distance_to(shadow_sources, grid.resolution_m) <= profile.shadow_radius_m
+        out = np.where(near, np.maximum(out, config.shadow_cost), out).astype(np.float32)
+    clearance = _distance_to(obstacles, grid.resolution_m)
+    blocked = obstacles | (clearance < config.inflation_m)
+    return PlanningMap(grid, out, blocked, clearance, config.inflation_m)
+
+
+def to_planning_map(cmap: CostMap, profile: CostProfile, config: CostMapConfig) -> PlanningMap:
+    """The fused map as cost with prior, obstacles and clearance."""
+    w = cmap.weight
+    cost = (cmap.cost_sum + config.prior_cost * config.prior_weight) / (w + config.prior_weight)
+    seen = w > 1e-3
+    obstacle = seen & (cmap.obstacle_sum > 0.5 * w)
+    shadow = seen & (cmap.shadow_sum > 0.5 * w)
+    return planning_map_from_cost(
+        cmap.grid, cost, cmap.static_obstacles | obstacle, shadow, profile, config
+    )
+
+
+def planning_map_from_labels(
+    labels: npt.NDArray[np.integer],
+    grid: GridSpec,
+    profile: CostProfile,
+    config: CostMapConfig,
+    static_obstacles: BoolGrid | None = None,
+) -> PlanningMap:
+    """A fully known site map: one class per cell (rows north, cols east)."""
+    if labels.shape != (grid.rows, grid.cols):
+        raise ConfigError("labels", f"shape {labels.shape} != grid ({grid.rows}, {grid.cols})")
+    cost = profile.cost_of(labels)
+    obstacles = np.isin(labels, sorted(profile.obstacle_classes))
+    if static_obstacles is not None:
+        obstacles = obstacles | static_obstacles
+    shadow = np.isin(labels, sorted(profile.shadow_classes))
+    return planning_map_from_cost(grid, cost, obstacles, shadow, profile, config)

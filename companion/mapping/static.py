@@ -1,0 +1,48 @@
+"""Obstacles known before flight: the geofence, no-fly polygons and tall structures.
+
+Each returns a (rows, cols) boolean grid; True is an obstacle. Pure functions.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from companion.core.grid import GridSpec
+from companion.mapping.config import CostMapConfig
+
+BoolGrid = npt.NDArray[np.bool_]
+
+
+def polygon_mask(grid: GridSpec, polygon_ne_m: npt.ArrayLike) -> BoolGrid:
+    """Cells whose centre lies inside a (north, east) polygon."""
+    pts = np.asarray(polygon_ne_m, dtype=np.float64)
+    rows, cols = grid.continuous(pts[:, 0], pts[:, 1])
+    canvas = np.zeros((grid.rows, grid.cols), np.uint8)
+    poly = np.round(np.column_stack([cols, rows]) * 16).astype(np.int32)
+    cv2.fillPoly(canvas, [poly], 1, lineType=cv2.LINE_8, shift=4)
+    return canvas.astype(bool)
+
+
+def static_layer(
+    grid: GridSpec,
+    geofence_ne_m: npt.ArrayLike | None = None,
+    no_fly_ne_m: tuple[npt.ArrayLike, ...] = (),
+) -> BoolGrid:
+    """Obstacles known before flight: outside the geofence, inside no-fly polygons."""
+    blocked = np.zeros((grid.rows, grid.cols), bool)
+    if geofence_ne_m is not None:
+        blocked |= ~polygon_mask(grid, geofence_ne_m)
+    for zone in no_fly_ne_m:
+        blocked |= polygon_mask(grid, zone)
+    return blocked
+
+
+def height_obstacles(
+    heights_m: npt.NDArray[np.floating], altitude_m: float, config: CostMapConfig
+) -> BoolGrid:
+    """Cells whose structure reaches within ``obstacle_height_margin_m`` of the flight
+    altitude (heights and altitude in metres above ground): the vehicle cannot fly
+    over them, whatever their class or cost."""
+    return np.asarray(heights_m > altitude_m - config.obstacle_height_margin_m, dtype=bool)
