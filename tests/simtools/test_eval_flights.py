@@ -26,6 +26,7 @@ from simtools.evaluation.lockstep import (
     fly,
     on_unreliable,
 )
+from simtools.evaluation.metrics import score_track
 from simtools.evaluation.run import (
     AllFlights,
     AllOptions,
@@ -69,26 +70,108 @@ def test_a_tiny_evaluation_repeats_byte_for_byte(
 
 @pytest.fixture(scope="module")
 def flight():  # type: ignore[no-untyped-def]
-    site = random_site(0, 40.0)
+    # Random world 3: this flight crosses unreliable ground (about 7 m of 25; world 0's
+    # crosses none, which no unreliable-length check can tell from a broken lookup).
+    site = random_site(3, 40.0)
     setup = FlightSetup(site.start_ne_m, site.goal_ne_m, planner="dwa", seed=3, max_time_s=40.0)
     return site, fly(site.world, setup, load_models())
 
 
 def test_the_flight_is_scored_from_its_own_true_track(flight) -> None:  # type: ignore[no-untyped-def]
     site, r = flight
-    # Recomputed here point by point, not with the scoring function.
+    world = site.world
+    # An oracle written out here, not the scoring's lookup: the point's cell counted
+    # from the south-west corner (floor: a point on an edge is in the cell north or
+    # east of it), the label image's row 0 at the north edge, and the world's classes.
+    # Random worlds have no GPS shadow, so the classes alone decide.
+    assert world.shadow_radius_m == 0.0
+    rows, cols = world.labels.shape
+
+    def unreliable_at(north_m: float, east_m: float) -> bool:
+        i = math.floor(north_m / world.metres_per_pixel)
+        j = math.floor(east_m / world.metres_per_pixel)
+        inside = 0 <= i < rows and 0 <= j < cols
+        return inside and int(world.labels[rows - 1 - i, j]) in world.unreliable_classes
+
     length = bad_length = 0.0
-    bad = on_unreliable(site.world, r.true_ne_m)
     for k in range(1, len(r.true_ne_m)):
         d = math.dist(r.true_ne_m[k - 1], r.true_ne_m[k])
         length += d
-        bad_length += d if bad[k] else 0.0
+        bad_length += d if unreliable_at(*r.true_ne_m[k]) else 0.0
+    assert 0.0 < bad_length < length  # the flight crossed some unreliable ground
     assert r.score.flight_m == pytest.approx(length)
     assert r.score.unreliable_m == pytest.approx(bad_length)
     errors = [math.dist(a, b) for a, b in zip(r.true_ne_m, r.est_ne_m, strict=True)]
     assert r.score.rms_error_m == pytest.approx(math.sqrt(sum(e * e for e in errors) / len(errors)))
     assert r.reached
     assert r.goal_error_m <= 3.0 + max(errors) + 0.5
+
+
+# A hand-made 6 m x 4 m world, 1 m a pixel, north up (G grass, W water, C car, T a 50 m
+# tower on grass); unreliable: water and cars, and the GPS shadow within 1.2 m of
+# buildings of 40 m or more (the tower's own pixel and the two pixels 1 m beside it; the
+# diagonal ones are 1.4 m away):
+#
+#   north 3-4 m   G G G G G G
+#   north 2-3 m   G W W G G G
+#   north 1-2 m   G G G G C G      <- east 5-6 m: 1 m north of the tower, in its shadow
+#   north 0-1 m   G G G G G T
+#                 east 0 ... 6 m
+#
+# The track below, its segments, and whether each END point is unreliable (a segment
+# counts when its end point lies on unreliable ground):
+#   (0.5, 0.5) start                              grass
+#   (2.5, 0.5)   2                                grass       -
+#   (2.5, 2.5)   2                                water       2
+#   (1.5, 4.5)   sqrt(1 + 4) = sqrt 5             car         sqrt 5
+#   (1.5, 5.5)   1                                shadow      1
+#   (0.5, 3.5)   sqrt 5                           grass, 2 m from the tower   -
+#   (7.0, 3.5)   6.5                              off the world: reliable (unknown)   -
+# flown: 2 + 2 + sqrt 5 + 1 + sqrt 5 + 6.5 = 11.5 + 2 sqrt 5; unreliable: 3 + sqrt 5.
+HAND_TRACK = [(0.5, 0.5), (2.5, 0.5), (2.5, 2.5), (1.5, 4.5), (1.5, 5.5), (0.5, 3.5), (7.0, 3.5)]
+HAND_UNRELIABLE = [False, False, True, True, True, False, False]
+
+
+def hand_world() -> World:
+    g, w, c = class_index("grass"), class_index("water"), class_index("car")
+    labels = np.array(
+        [
+            [g, g, g, g, g, g],
+            [g, w, w, g, g, g],
+            [g, g, g, g, c, g],
+            [g, g, g, g, g, g],
+        ],
+        np.uint8,
+    )
+    heights = np.zeros((4, 6), np.float32)
+    heights[3, 5] = 50.0
+    return World(
+        "hand",
+        1.0,
+        51.0,
+        0.0,
+        0.0,
+        frozenset({w, c}),
+        40.0,
+        1.2,
+        DriftParams(),
+        labels,
+        np.zeros((4, 6, 3), np.uint8),
+        heights,
+    )
+
+
+def test_a_hand_made_track_scores_the_unreliable_length_worked_out_by_hand() -> None:
+    world = hand_world()
+    track = np.array(HAND_TRACK, np.float64)
+    bad = on_unreliable(world, track)
+    assert bad.tolist() == HAND_UNRELIABLE
+    score = score_track(np.arange(len(track), dtype=np.float64), track, track, bad)
+    assert score.flight_m == pytest.approx(11.5 + 2 * math.sqrt(5))
+    assert score.unreliable_m == pytest.approx(3 + math.sqrt(5))
+    assert (score.rms_error_m, score.duration_s) == (0.0, 6.0)
+    # On the water's south edge (north 2 m) the point is in the cell north of it.
+    assert on_unreliable(world, np.array([[2.0, 1.5], [1.999, 1.5]])).tolist() == [True, False]
 
 
 def test_the_estimate_drifts_away_from_the_truth(flight) -> None:  # type: ignore[no-untyped-def]
