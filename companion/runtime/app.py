@@ -1017,8 +1017,9 @@ async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
         stack.callback(notifier.close)
         source = open_frame_source(options.camera_source)
         await source.__aenter__()
-        stack.push_async_exit(source.__aexit__)
         camera: FrameSource = source
+        # The camera task may have reopened the source: close the one open at the end.
+        stack.push_async_exit(lambda *exc_info: camera.__aexit__(*exc_info))
         try:
             await camera.next_frame()
         except LinkError as exc:
