@@ -7,7 +7,9 @@
   ``X-Pose-World`` header (its true pose) is deliberately never read: the
   companion knows only the autopilot's estimate.
 * :class:`OpenCvCapture` opens whatever ``cv2.VideoCapture`` opens (a device
-  index, a file, an RTSP URL) and reads it in its own thread.
+  index, a file, an RTSP URL) and reads it in its own thread. A video file
+  plays at its own frame rate (OpenCV would hand its frames out as fast as
+  they decode); a device or a stream paces itself and is read as it comes.
 
 :func:`open_frame_source` picks one from the source string. A slow consumer
 never works on stale images: only the newest frame is kept, and frames it
@@ -19,9 +21,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 from urllib.parse import urlsplit
@@ -67,17 +71,26 @@ class _NewestFrame:
         self.connect_timeout_s = connect_timeout_s
         self.frame_timeout_s = frame_timeout_s
         self._latest: Frame | None = None
-        self._fresh = asyncio.Event()
+        self._unread = False  # _latest has not been returned yet
+        self._wake = asyncio.Event()  # a frame came, or the source ended
         self._failure: BaseException | str | None = None
         self.frames_received = 0
         self.frames_dropped = 0
 
     def _deliver(self, frame: Frame) -> None:
-        if self._fresh.is_set():
+        if self._unread:
             self.frames_dropped += 1  # the consumer had not taken the previous one
         self._latest = frame
+        self._unread = True
         self.frames_received += 1
-        self._fresh.set()
+        self._wake.set()
+
+    def _end(self, reason: str) -> None:
+        """The source has ended: a waiting :meth:`next_frame` raises at once (after
+        the last unread frame), rather than at its timeout."""
+        self._failure = reason
+        log.warning("%s: %s", self.url, reason)
+        self._wake.set()
 
     @property
     def ended(self) -> bool:
@@ -85,14 +98,22 @@ class _NewestFrame:
         return self._failure is not None
 
     async def next_frame(self) -> Frame:
-        """The newest frame not returned before; LinkError if none comes in time."""
-        try:
-            async with asyncio.timeout(self.frame_timeout_s):
-                await self._fresh.wait()
-        except TimeoutError:
-            reason = f"source ended: {self._failure}" if self._failure else "no frame in time"
-            raise LinkError(self.url, f"{reason} ({self.frame_timeout_s} s)") from None
-        self._fresh.clear()
+        """The newest frame not returned before.
+
+        Raises:
+            LinkError: the source has ended and every frame was returned (at once,
+                ``ended`` then reads True), or no frame came within ``frame_timeout_s``.
+        """
+        if not self._unread and self._failure is None:
+            try:
+                async with asyncio.timeout(self.frame_timeout_s):
+                    await self._wake.wait()
+            except TimeoutError:
+                raise LinkError(self.url, f"no frame in time ({self.frame_timeout_s} s)") from None
+        self._wake.clear()
+        if not self._unread:
+            raise LinkError(self.url, f"source ended: {self._failure}")
+        self._unread = False
         assert self._latest is not None
         return self._latest
 
@@ -177,8 +198,7 @@ class MjpegCamera(_NewestFrame):
                     )
                 )
         except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError) as exc:
-            self._failure = repr(exc)
-            log.warning("%s: stream ended: %r", self.url, exc)
+            self._end(f"stream ended: {exc!r}")
 
 
 def _decode(jpeg: bytes) -> npt.NDArray[np.uint8] | None:
@@ -206,17 +226,74 @@ def _boundary(head: bytes) -> bytes | None:
     return None
 
 
+def is_video_file(source: str) -> bool:
+    """True when ``source`` names a video file, which :class:`OpenCvCapture` plays at
+    its own frame rate; False for a device index or node, a URL (RTSP, HTTP) or a
+    GStreamer pipeline, which deliver frames as they are captured."""
+    return not source.isdigit() and "://" not in source and Path(source).is_file()
+
+
+# A file whose frames carry no usable timestamp and whose header gives no rate.
+FALLBACK_FPS = 30.0
+# Further behind than this (a slow decode, a stalled machine), a file plays on at its
+# rate from now instead of handing out the frames it is late for in a burst.
+MAX_LAG_S = 0.5
+
+
+class FilePacer:
+    """When each frame of a video file is due, on the ``time.monotonic()`` clock.
+
+    A frame's media time is its timestamp (``CAP_PROP_POS_MSEC``) where that grows
+    from frame to frame, else the previous one's plus one period of ``fps`` (the
+    file's ``CAP_PROP_FPS``; :data:`FALLBACK_FPS` where that is not positive). The
+    first frame is due when it is read; each later one its media time after that.
+    Pure arithmetic: the reader waits for the deadlines it returns.
+    """
+
+    def __init__(self, fps: float) -> None:
+        self.period_s = 1.0 / (fps if math.isfinite(fps) and fps > 0 else FALLBACK_FPS)
+        self._origin_s = 0.0  # the monotonic time of media time 0
+        self._media_s: float | None = None  # the last frame's media time
+
+    def due_s(self, timestamp_s: float, now_s: float) -> float:
+        """The frame just read (``timestamp_s``: its position in the file, seconds;
+        NaN unknown), read at ``now_s``: when to hand it over."""
+        last = self._media_s
+        if last is None:
+            media = timestamp_s if math.isfinite(timestamp_s) else 0.0
+            self._origin_s = now_s - media
+        elif math.isfinite(timestamp_s) and timestamp_s > last:
+            media = timestamp_s
+        else:
+            media = last + self.period_s
+        self._media_s = media
+        due = self._origin_s + media
+        if now_s - due > MAX_LAG_S:
+            self._origin_s = now_s - media
+            due = now_s
+        return due
+
+    def end_s(self) -> float:
+        """When the file ends: one period after its last frame was due."""
+        last = self._media_s
+        return self._origin_s + (0.0 if last is None else last + self.period_s)
+
+
 class OpenCvCapture(_NewestFrame):
     """``cv2.VideoCapture(source)`` read in its own thread; newest frame wins.
 
     ``source``: a device index (``"0"``), a file path, or a URL OpenCV opens
-    (RTSP, HTTP). Frames carry no capture time (``capture_time_s`` None).
+    (RTSP, HTTP). A file (:func:`is_video_file`) is paced by :class:`FilePacer`,
+    so it plays at its own rate and ends one period after its last frame; a
+    device or a stream is read as fast as it delivers. Frames carry no capture
+    time (``capture_time_s`` None).
     """
 
     def __init__(
         self, source: str, connect_timeout_s: float = 5.0, frame_timeout_s: float = 2.0
     ) -> None:
         super().__init__(source, connect_timeout_s, frame_timeout_s)
+        self.paced = is_video_file(source)
         self._capture: Any = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -232,7 +309,11 @@ class OpenCvCapture(_NewestFrame):
             raise LinkError(self.url, "cannot open the camera: no answer in time") from exc
         if not self._capture.isOpened():
             raise LinkError(self.url, "cannot open the camera (OpenCV could not open it)")
-        self._thread = threading.Thread(target=self._read, name=f"camera {self.url}", daemon=True)
+        # Not a daemon: at interpreter shutdown Python 3.11 ends a daemon thread that
+        # comes back from cv2's read() with pthread_exit, whose unwinding OpenCV's
+        # catch(...) swallows: "FATAL: exception not rethrown", SIGABRT. The
+        # interpreter waits for this one instead; it stops at the next frame.
+        self._thread = threading.Thread(target=self._read, name=f"camera {self.url}")
         self._thread.start()
         return self
 
@@ -243,21 +324,54 @@ class OpenCvCapture(_NewestFrame):
         tb: TracebackType | None,
     ) -> None:
         self._stop.set()
-        if self._thread is not None:
-            await asyncio.to_thread(self._thread.join, 5.0)
-        if self._capture is not None:
-            self._capture.release()
+        if self._thread is None:
+            if self._capture is not None:
+                self._capture.release()
+            return
+        # The reader owns the capture and releases it: never release it under a
+        # read still in progress (an RTSP read can block for many seconds).
+        await asyncio.to_thread(self._thread.join, 5.0)
+        if self._thread.is_alive():
+            log.error("%s: the reader is still inside OpenCV after 5 s", self.url)
+
+    def _hand(self, callback: Any, arg: object) -> bool:
+        """Run ``callback(arg)`` on the event loop; False once the loop is gone."""
+        assert self._loop is not None
+        try:
+            self._loop.call_soon_threadsafe(callback, arg)
+        except RuntimeError:  # the loop was closed under us
+            return False
+        return True
 
     def _read(self) -> None:
-        assert self._loop is not None
+        try:
+            self._read_frames()
+        finally:
+            self._capture.release()
+
+    def _read_frames(self) -> None:
+        pacer = FilePacer(float(self._capture.get(cv2.CAP_PROP_FPS))) if self.paced else None
+        index = 0
         while not self._stop.is_set():
             ok, image = self._capture.read()
             if not ok or image is None:
-                self._failure = "the source returned no frame (end of file or device lost)"
-                log.warning("%s: %s", self.url, self._failure)
+                # A file ends once its last frame has had its period.
+                if pacer is not None and self._stop.wait(
+                    max(0.0, pacer.end_s() - time.monotonic())
+                ):
+                    return
+                self._hand(self._end, "the source returned no frame (end of file or device lost)")
                 return
-            frame = Frame(np.asarray(image, np.uint8), time.monotonic(), self.frames_received)
-            self._loop.call_soon_threadsafe(self._deliver, frame)
+            if pacer is not None:
+                position_s = float(self._capture.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
+                due_s = pacer.due_s(position_s, time.monotonic())
+                # A deadline, not a sleep: closing the source ends the wait at once.
+                if self._stop.wait(max(0.0, due_s - time.monotonic())):
+                    return
+            frame = Frame(np.asarray(image, np.uint8), time.monotonic(), index)
+            index += 1
+            if not self._hand(self._deliver, frame):
+                return
 
 
 FrameSource = MjpegCamera | OpenCvCapture
