@@ -315,6 +315,7 @@ class OpenCvCapture(_NewestFrame):
         # interpreter waits for this one instead; it stops at the next frame.
         self._thread = threading.Thread(target=self._read, name=f"camera {self.url}")
         self._thread.start()
+        log.info("%s: opened, %s", self.url, "paced by its timestamps" if self.paced else "unpaced")
         return self
 
     async def __aexit__(
@@ -323,6 +324,8 @@ class OpenCvCapture(_NewestFrame):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        if self._stop.is_set():
+            return  # closed before
         self._stop.set()
         if self._thread is None:
             if self._capture is not None:
@@ -333,6 +336,8 @@ class OpenCvCapture(_NewestFrame):
         await asyncio.to_thread(self._thread.join, 5.0)
         if self._thread.is_alive():
             log.error("%s: the reader is still inside OpenCV after 5 s", self.url)
+        else:
+            log.info("%s: closed", self.url)
 
     def _hand(self, callback: Any, arg: object) -> bool:
         """Run ``callback(arg)`` on the event loop; False once the loop is gone."""

@@ -144,3 +144,18 @@ def test_each_frame_source_stops_its_thread(tmp_path: Path) -> None:
 
     asyncio.run(main())
     assert not [t for t in threading.enumerate() if t.name.startswith("camera ")]
+
+
+async def test_a_second_close_does_nothing(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    video = write_video(tmp_path / "v.avi", frames=5, fps=50.0)
+    caplog.set_level("INFO", logger="companion.frame_source")
+    cam = OpenCvCapture(str(video))
+    async with cam:
+        await cam.next_frame()
+    await cam.__aexit__(None, None, None)
+    assert [r.getMessage() for r in caplog.records if r.levelname == "INFO"] == [
+        f"{video}: opened, paced by its timestamps",
+        f"{video}: closed",
+    ]
