@@ -12,7 +12,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
+import os
 import sys
+import threading
+import time
+import traceback
 from collections.abc import Sequence
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -21,6 +26,8 @@ from companion.errors import CompanionError
 from companion.link import LinkConfig, VehicleLink, configure_logging
 from companion.perception import cli as perception_cli
 from companion.report import add_report_parser
+
+log = logging.getLogger("companion")
 
 PLUGIN_GROUP = "companion.commands"
 EXIT_ABORTED = 4
@@ -44,7 +51,6 @@ def _link_check_command(args: argparse.Namespace) -> int:
 
 async def _run_mission(args: argparse.Namespace) -> int:
     import dataclasses
-    import os
     import signal
 
     from companion.runtime.app import RunOptions, run, validate_inputs
@@ -95,7 +101,57 @@ async def _run_mission(args: argparse.Namespace) -> int:
 
 
 def _run_command(args: argparse.Namespace) -> int:
-    return asyncio.run(_run_mission(args))
+    try:
+        code = asyncio.run(_run_mission(args))
+    except CompanionError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        code = 1
+    except Exception:  # a bug: its traceback, then the documented code for other errors
+        traceback.print_exc()
+        code = 1
+    return exit_with(code)
+
+
+# How long the threads still running when a run has ended may take to finish.
+THREAD_GRACE_S = 5.0
+
+
+def leftover_threads(grace_s: float) -> list[threading.Thread]:
+    """The threads, besides the main one, still running after waiting up to ``grace_s``
+    seconds in all for them to finish. Threads the interpreter did not start (a
+    native library's, seen once they called into Python) cannot be joined and are
+    left out."""
+    deadline_s = time.monotonic() + grace_s
+    left = []
+    for thread in threading.enumerate():
+        if thread is threading.main_thread() or isinstance(thread, threading._DummyThread):
+            continue
+        thread.join(max(0.0, deadline_s - time.monotonic()))
+        if thread.is_alive():
+            left.append(thread)
+    return left
+
+
+def exit_with(code: int, grace_s: float = THREAD_GRACE_S) -> int:
+    """``code``, once every thread of the run has finished.
+
+    Should one still run after ``grace_s`` (a bug: every resource stops its
+    threads on exit), the process ends here with ``code`` after flushing its
+    output, without interpreter shutdown: that would end a daemon thread that
+    returns from native code with pthread_exit, which a C++ ``catch (...)`` on its
+    stack (OpenCV's, MAVSDK's) turns into SIGABRT ("FATAL: exception not rethrown",
+    exit 134), and would wait forever for a non-daemon one. A supervisor must see
+    the mission's outcome, not a crash.
+    """
+    left = leftover_threads(grace_s)
+    if not left:
+        return code
+    names = ", ".join(f"{t.name!r}{' (daemon)' if t.daemon else ''}" for t in left)
+    log.error("still running after the run: %s; exiting with %d at once", names, code)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def build_parser() -> argparse.ArgumentParser:
