@@ -161,3 +161,37 @@ def test_a_refused_mission_file_exits_2(tmp_path: Path) -> None:
     assert_exited(done, 2)
     assert done.stdout == ""
     assert "altitude_m: " in done.stderr
+
+
+# A daemon thread that is inside cv2's read() when the interpreter shuts down is
+# ended by pthread_exit through OpenCV's catch (...): SIGABRT (the bug this module
+# guards against; without exit_with the script below dies with -6 most times here).
+LEAKY_SCRIPT = """
+import sys, threading, time, cv2
+from companion.cli import exit_with
+
+def spin():
+    while True:
+        capture = cv2.VideoCapture(sys.argv[1])
+        while capture.read()[0]:
+            pass
+
+threading.Thread(target=spin, name="leaky-reader", daemon=True).start()
+time.sleep(0.5)
+print("result line", flush=True)
+sys.exit(exit_with(4, grace_s=0.5))
+"""
+
+
+def test_a_thread_left_inside_opencv_cannot_turn_the_exit_into_a_signal(tmp_path: Path) -> None:
+    video = looping_video(tmp_path / "loop.avi")
+    done = subprocess.run(
+        [sys.executable, "-c", LEAKY_SCRIPT, str(video)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 4, f"returncode {done.returncode}\n{done.stderr[-2000:]}"
+    assert "FATAL" not in done.stderr
+    assert done.stdout == "result line\n"  # flushed before the exit
+    assert "still running after the run: 'leaky-reader' (daemon)" in done.stderr
