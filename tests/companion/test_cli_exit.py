@@ -81,8 +81,9 @@ def mock_vehicle(*extra: str) -> Iterator[Mock]:
 
 
 def companion_run(
-    tmp_path: Path, mission_text: str, connect_url: str, camera: str
+    tmp_path: Path, mission_text: str, connect_url: str, camera: str, *extra: str
 ) -> subprocess.CompletedProcess[str]:
+    """``companion -v run`` with this mission, to the end (at most 150 s)."""
     mission = tmp_path / "mission.yaml"
     mission.write_text(mission_text)
     return subprocess.run(
@@ -98,6 +99,7 @@ def companion_run(
             camera,
             "--mission",
             str(mission),
+            *extra,
         ],
         capture_output=True,
         text=True,
