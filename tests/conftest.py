@@ -52,6 +52,8 @@ _SERIAL_MODULES = (
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
     "tests/simtools/test_relays.py",
+    "tests/companion/test_cli_exit.py",
+    "tests/companion/test_cli_exit_arducopter.py",
 )
 
 
