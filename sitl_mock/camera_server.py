@@ -110,11 +110,37 @@ StateSource = Callable[[], tuple[VehicleState, float]]
 """Returns the true state and the vehicle time (s since boot) at the moment of capture."""
 
 
+@dataclass(frozen=True)
+class View:
+    """Where one frame is taken from: ``pose`` in the world frame, the ground velocity
+    (north, east, m/s: the motion blur) and the capture time (vehicle s since boot)."""
+
+    pose: Pose
+    velocity_ne_m_s: tuple[float, float]
+    time_s: float
+
+
+ViewSource = Callable[[], View | None]
+"""The view at the moment of capture; None while there is nothing to show yet."""
+
+
+def truth_view(placement: Placement, source: StateSource, drag_per_s: float) -> ViewSource:
+    """The mock's own view: its true state placed in the world (tilt from ``drag_per_s``)."""
+
+    def view() -> View:
+        truth, time_s = source()
+        v = truth.velocity_ned_m_s
+        return View(placement.world_pose(truth, drag_per_s), (float(v[0]), float(v[1])), time_s)
+
+    return view
+
+
 class CameraServer:
     """Renders the view at ``rate_hz`` in a worker thread and serves it over HTTP.
 
     ``drag_per_s`` is the airframe's ``KinematicLimits.drag_per_s`` (1/s): the view's
-    tilt follows from it and the vehicle's acceleration.
+    tilt follows from it and the vehicle's acceleration. :meth:`from_view` serves
+    any other view source (a real autopilot's pose: :mod:`sitl_mock.follow`).
     """
 
     def __init__(
@@ -124,10 +150,21 @@ class CameraServer:
         source: StateSource,
         drag_per_s: float,
     ) -> None:
+        self._setup(config, placement, truth_view(placement, source, drag_per_s))
+
+    @classmethod
+    def from_view(
+        cls, config: CameraServerConfig, placement: Placement, view: ViewSource
+    ) -> CameraServer:
+        """A server that renders whatever ``view`` returns (world frame, over ``placement``)."""
+        server = cls.__new__(cls)
+        server._setup(config, placement, view)
+        return server
+
+    def _setup(self, config: CameraServerConfig, placement: Placement, view: ViewSource) -> None:
         self.config = config
         self.placement = placement
-        self._source = source
-        self._drag_per_s = drag_per_s
+        self._view = view
         self._latest: CameraFrame | None = None
         self._new_frame = asyncio.Condition()
         self.bound = asyncio.Event()
@@ -168,19 +205,17 @@ class CameraServer:
         for writer in list(self._clients):
             writer.close()
 
-    def _render(self, index: int, truth: VehicleState, time_s: float) -> CameraFrame:
-        pose = self.placement.world_pose(truth, self._drag_per_s)
-        v = truth.velocity_ned_m_s
+    def _render(self, index: int, view: View) -> CameraFrame:
         jpeg, frame = render_jpeg(
             self.placement.world,
-            pose,
+            view.pose,
             self.config.camera,
             self.config.effects,
-            (float(v[0]), float(v[1])),
+            view.velocity_ne_m_s,
             self.config.seed,
             index,
         )
-        return CameraFrame(index, time_s, time.time(), pose, jpeg, frame.labels)
+        return CameraFrame(index, view.time_s, time.time(), view.pose, jpeg, frame.labels)
 
     async def _produce(self) -> None:
         loop = asyncio.get_running_loop()
@@ -188,12 +223,13 @@ class CameraServer:
         next_t = loop.time()
         index = 0
         while True:
-            truth, time_s = self._source()
-            frame = await asyncio.to_thread(self._render, index, truth, time_s)
-            async with self._new_frame:
-                self._latest = frame
-                self._new_frame.notify_all()
-            index += 1
+            view = self._view()
+            if view is not None:
+                frame = await asyncio.to_thread(self._render, index, view)
+                async with self._new_frame:
+                    self._latest = frame
+                    self._new_frame.notify_all()
+                index += 1
             next_t += period
             delay = next_t - loop.time()
             if delay < -period:

@@ -14,8 +14,9 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core.camera_model import CameraModel
-from sitl_mock.camera_server import CameraServerConfig
+from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.faults import FaultPlan, TimeWindow
+from sitl_mock.follow import FollowConfig, serve_camera
 from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Flavour
 from sitl_mock.vehicle import MockVehicle, VehicleConfig
@@ -177,6 +178,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     faults.add_argument("--seed", type=int, default=0)
 
+    camera = sub.add_parser(
+        "camera",
+        help="serve the mock's camera, posed by any autopilot's LOCAL_POSITION_NED/ATTITUDE",
+    )
+    camera.add_argument("--world", type=Path, required=True, help="world folder")
+    camera.add_argument(
+        "--connect",
+        required=True,
+        help="the autopilot, on a link of its own: tcpout://HOST:PORT (ArduCopter SITL's "
+        "SERIAL1 is 5762 + 10*I), udpin://HOST:PORT, udpout://HOST:PORT",
+    )
+    camera.add_argument("--port", type=int, default=0, help="HTTP port (0 = a free one)")
+    camera.add_argument("--host", default="127.0.0.1")
+    camera.add_argument("--rate-hz", type=float, default=15.0, help="frames per second")
+    camera.add_argument(
+        "--world-home",
+        type=_pair,
+        metavar="NORTH,EAST",
+        help="the autopilot's local NED origin in world metres (default: centre)",
+    )
+    camera.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
+    camera.add_argument("--camera-hfov-deg", type=float, default=70.0)
+    camera.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    camera.add_argument("--stream-hz", type=float, default=25.0, help="pose rate asked for")
+    camera.add_argument("--seed", type=int, default=0)
+
     dataset = sub.add_parser("dataset", help="render image/mask pairs from a world for training")
     dataset.add_argument("--world", type=Path, required=True)
     dataset.add_argument("--frames", type=int, required=True)
@@ -264,8 +291,30 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     )
 
 
-async def run_until_signalled(config: VehicleConfig) -> int:
-    """Run the vehicle until SIGINT or SIGTERM."""
+def follow_config_from_args(args: argparse.Namespace) -> FollowConfig:
+    width, height = args.camera_size
+    return FollowConfig(
+        world=args.world,
+        connect=args.connect,
+        camera=CameraServerConfig(
+            host=args.host,
+            port=args.port,
+            rate_hz=args.rate_hz,
+            camera=CameraModel(
+                width,
+                height,
+                math.radians(args.camera_hfov_deg),
+                math.radians(args.camera_pitch_deg),
+            ),
+            seed=args.seed,
+        ),
+        world_home_ne_m=args.world_home,
+        stream_hz=args.stream_hz,
+    )
+
+
+def _until_signalled() -> asyncio.Future[None]:
+    """A future that SIGINT or SIGTERM completes."""
     loop = asyncio.get_running_loop()
     stop: asyncio.Future[None] = loop.create_future()
 
@@ -276,6 +325,22 @@ async def run_until_signalled(config: VehicleConfig) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal, sig.name)
+    return stop
+
+
+async def follow_until_signalled(config: FollowConfig) -> int:
+    """Serve the following camera until SIGINT or SIGTERM."""
+
+    def ready(server: CameraServer) -> None:
+        print(f"camera: http://{server.config.host}:{server.port}/stream.mjpg", flush=True)
+
+    await serve_camera(config, _until_signalled(), ready)
+    return 0
+
+
+async def run_until_signalled(config: VehicleConfig) -> int:
+    """Run the vehicle until SIGINT or SIGTERM."""
+    stop = _until_signalled()
     vehicle = MockVehicle(config)
     run = asyncio.create_task(vehicle.run(stop), name="vehicle")
     await vehicle.ready.wait()
@@ -327,6 +392,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return _world(args)
         except ValueError as exc:
+            print(f"sitl-mock: {exc}", file=sys.stderr)
+            return 2
+    if args.command == "camera":
+        try:
+            follow = follow_config_from_args(args)
+            return asyncio.run(follow_until_signalled(follow))
+        except ValueError as exc:  # a bad URL or camera setting, a world that cannot load
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
     if args.command == "run":

@@ -1,0 +1,213 @@
+"""The unchanged ``companion run`` flown against a real ArduCopter SITL, whole pipeline.
+
+ArduCopter (``../shared/sitl/arducopter``, default parameters, speed-up 1) in
+its own process; ``sitl-mock camera`` renders the world from the autopilot's
+own LOCAL_POSITION_NED/ATTITUDE (its SERIAL1); the companion runs as a
+process on SERIAL0 through a tap that notes every message both ways
+(:mod:`simtools.arducopter_flight`). Everything asserted about the flight comes
+from the autopilot's messages: armed, GUIDED, each target reached by its own
+position, landed, disarmed; plus what the companion sent it (the stream
+requests, the setpoint stream's largest gap) and the exit code.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from mission.model import Mission, load_mission
+from simtools.arducopter import BINARY
+from simtools.arducopter_flight import FlightFacts, Rig, flight_facts, rig, start_companion
+from simtools.broker import Mosquitto
+from simtools.demo import operate_mission
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not BINARY.exists(),
+        reason=f"no ArduCopter SITL at {BINARY} (the repository's ../shared/sitl/ is absent)",
+    ),
+]
+
+FENCE = "{polygon: [[-8, -8], [-8, 40], [40, 40], [40, -8]], max_altitude_m: 30}"
+GOAL_NE_M = (20.0, 15.0)
+WAYPOINTS_NE_M = ((15.0, 0.0),)
+FLIGHT_LIMIT_S = 240.0  # boot to disarm takes ~2 min; a battery failsafe would come at ~6
+STUCK_S = 30.0  # armed in GUIDED and not 1 m from where it was this long ago: stuck
+
+# Streams the companion must ask for (companion/link.py's list, by message id).
+LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE = 32, 30, 245
+
+
+def mission_yaml(name: str, waypoints: tuple[tuple[float, float], ...] = ()) -> str:
+    wps = ", ".join(f"[{n}, {e}]" for n, e in waypoints)
+    return f"""
+name: {name}
+altitude_m: 8
+cruise_m_s: 4
+cost_profile: baxall
+waypoints: [{wps}]
+goal: [{GOAL_NE_M[0]}, {GOAL_NE_M[1]}]
+goal_tolerance_m: 2
+geofence: {FENCE}
+end_action: land
+"""
+
+
+def write_mission(tmp_path: Path, name: str, waypoints: tuple[tuple[float, float], ...] = ()) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(mission_yaml(name, waypoints), encoding="utf-8")
+    return path
+
+
+def stuck_for_s(facts: FlightFacts, now_s: float) -> float:
+    """How long the autopilot's position has stayed within 1 m of where it is now while
+    armed in GUIDED (0 before GUIDED)."""
+    if facts.guided_s is None or not facts.track:
+        return 0.0
+    last = facts.track[-1]
+    since = last.time_s
+    for p in reversed(facts.track):
+        if p.time_s < facts.guided_s or math.dist(
+            (p.north_m, p.east_m, p.down_m), (last.north_m, last.east_m, last.down_m)
+        ) > 1.0:
+            break
+        since = p.time_s
+    return now_s - since if facts.disarmed_s is None else 0.0
+
+
+async def watch(rig: Rig, proc: asyncio.subprocess.Process, until_disarmed: bool = False) -> None:
+    """Wait for the companion to exit (or, with ``until_disarmed``, for the autopilot to
+    disarm after arming); fail if the flight takes over FLIGHT_LIMIT_S or stays put in
+    GUIDED for STUCK_S (the companion is then stopped)."""
+    start = time.monotonic()
+    while True:
+        facts = flight_facts(rig.tap)
+        if proc.returncode is not None or (until_disarmed and facts.disarmed_s is not None):
+            return
+        now = time.monotonic()
+        stuck = stuck_for_s(facts, now)
+        if now - start > FLIGHT_LIMIT_S or stuck > STUCK_S:
+            await stop(proc)
+            reached = facts.track[-1] if facts.track else None
+            pytest.fail(
+                f"flight stopped after {now - start:.0f} s (stayed put {stuck:.0f} s at "
+                f"{reached}); companion log: {(rig.workdir / 'companion.log').read_text()[-3000:]}"
+            )
+        await asyncio.sleep(0.5)
+
+
+async def stop(proc: asyncio.subprocess.Process) -> int:
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            async with asyncio.timeout(30.0):
+                await proc.wait()
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+    assert proc.returncode is not None
+    return proc.returncode
+
+
+def check_flight(facts: FlightFacts, mission: Mission) -> str:
+    """Every assertion on the autopilot's side; returns a one-line summary."""
+    # The companion asked for its streams on its own link (ArduCopter sends none unasked).
+    asked = facts.interval_requests | {-s for s in facts.data_stream_requests}
+    assert {LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE} <= facts.interval_requests, asked
+    assert facts.armed_s is not None, "never armed"
+    assert facts.guided_s is not None and facts.guided_s >= facts.armed_s, "never GUIDED armed"
+    targets = [(p.north_m, p.east_m) for p in (*mission.waypoints, mission.goal)]
+    reached = facts.reached_s(targets, mission.goal_tolerance_m)
+    assert all(t is not None for t in reached), (targets, reached, facts.track[-1:])
+    assert facts.in_air_s is not None and facts.landed_s is not None, "never landed after flying"
+    assert facts.disarmed_s is not None and facts.disarmed_s > facts.landed_s - 5.0
+    end = facts.track[-1]
+    # Landed at the goal, on the ground (LOCAL_POSITION_NED's down within 0.5 m of home's).
+    assert math.hypot(end.north_m - targets[-1][0], end.east_m - targets[-1][1]) < 3.0, end
+    assert abs(end.down_m) < 0.5, end
+    gap_s = facts.largest_setpoint_gap_s()
+    assert len(facts.setpoint_times_s) > 200
+    assert gap_s < 0.1, f"largest setpoint gap at the autopilot {1000 * gap_s:.0f} ms"
+    first_sp, last_sp = facts.setpoint_times_s[0], facts.setpoint_times_s[-1]
+    return (
+        f"armed->disarmed {facts.disarmed_s - facts.armed_s:.1f} s, "
+        f"goal at +{reached[-1] - facts.armed_s:.1f} s, "  # type: ignore[operator]
+        f"{len(facts.setpoint_times_s)} setpoints over {last_sp - first_sp:.1f} s, "
+        f"largest gap {1000 * gap_s:.1f} ms"
+    )
+
+
+async def fly_one_mission(tmp_path: Path, mission_path: Path) -> tuple[int, FlightFacts, float]:
+    started = time.monotonic()
+    async with rig(tmp_path / "rig") as r:
+        proc = await start_companion(r, "--mission", str(mission_path))
+        try:
+            await watch(r, proc)
+        finally:
+            code = await stop(proc)
+        await asyncio.sleep(1.0)  # the autopilot's last heartbeats after the companion left
+        facts = flight_facts(r.tap)
+    return code, facts, time.monotonic() - started
+
+
+@pytest.mark.timeout(420)
+async def test_one_mission_mode_flies_a_goal_mission_on_arducopter(tmp_path: Path) -> None:
+    path = write_mission(tmp_path, "sitl-goal")
+    code, facts, wall_s = await fly_one_mission(tmp_path, path)
+    log = (tmp_path / "rig" / "companion.log").read_text()
+    summary = check_flight(facts, load_mission(path))
+    assert code == 0, log[-3000:]
+    print(f"one-mission goal flight: {wall_s:.0f} s wall, {summary}")
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="a waypoint mission stays at waypoint 0: the planner does not replan on a "
+    "new target (being fixed in companion/planning by planner-recovery)",
+)
+@pytest.mark.timeout(420)
+async def test_one_mission_mode_flies_a_waypoint_mission_on_arducopter(tmp_path: Path) -> None:
+    path = write_mission(tmp_path, "sitl-waypoints", WAYPOINTS_NE_M)
+    code, facts, wall_s = await fly_one_mission(tmp_path, path)
+    summary = check_flight(facts, load_mission(path))
+    assert code == 0
+    print(f"one-mission waypoint flight: {wall_s:.0f} s wall, {summary}")
+
+
+@pytest.mark.timeout(420)
+async def test_a_mission_uploaded_over_mqtt_is_flown_on_arducopter(tmp_path: Path) -> None:
+    vehicle = "uav-sitl"
+    path = write_mission(tmp_path, "sitl-mqtt")
+    started = time.monotonic()
+    async with Mosquitto(tmp_path / "broker") as broker, rig(tmp_path / "rig") as r:
+        proc = await start_companion(r, "--broker", broker.url, "--vehicle-id", vehicle)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                operator = tg.create_task(
+                    operate_mission(broker.url, vehicle, path.read_bytes(), FLIGHT_LIMIT_S),
+                    name="operator",
+                )
+                watcher = tg.create_task(watch(r, proc), name="watch")
+                operator.add_done_callback(lambda _: watcher.cancel())
+            log = operator.result()
+            # The service goes back to idle after the landing; wait for the disarm.
+            async with asyncio.timeout(60.0):
+                while flight_facts(r.tap).disarmed_s is None:  # noqa: ASYNC110
+                    await asyncio.sleep(0.5)
+        finally:
+            code = await stop(proc)
+        await asyncio.sleep(1.0)
+        facts = flight_facts(r.tap)
+    wall_s = time.monotonic() - started
+    assert log.ack.get("accepted") is True and log.start_ack.get("accepted") is True, log
+    assert log.transitions[-1] == "done", log.transitions
+    summary = check_flight(facts, load_mission(path))
+    assert code == 0, (tmp_path / "rig" / "companion.log").read_text()[-3000:]
+    print(f"service flight over MQTT: {wall_s:.0f} s wall, {summary}")
