@@ -94,7 +94,8 @@ async def camera_follower(
             async with asyncio.timeout(30.0):
                 line = (await proc.stdout.readline()).decode()
             if not line.startswith("camera: "):
-                raise RuntimeError(f"sitl-mock camera: {line!r}: {log_path.read_text()[-2000:]}")
+                tail = (await asyncio.to_thread(log_path.read_text))[-2000:]
+                raise RuntimeError(f"sitl-mock camera: {line!r}: {tail}")
             yield line.removeprefix("camera: ").strip()
         finally:
             if proc.returncode is None:
@@ -106,7 +107,8 @@ async def camera_follower(
                     proc.kill()
                     await proc.wait()
     if proc.returncode != 0:
-        raise RuntimeError(f"sitl-mock camera exited {proc.returncode}: {log_path.read_text()}")
+        tail = (await asyncio.to_thread(log_path.read_text))[-2000:]
+        raise RuntimeError(f"sitl-mock camera exited {proc.returncode}: {tail}")
 
 
 @dataclass
@@ -222,10 +224,7 @@ class FlightFacts:
                 None,
             )
             times.append(hit)
-            if hit is None:
-                after = math.inf
-            else:
-                after = hit
+            after = math.inf if hit is None else hit
         return times
 
 

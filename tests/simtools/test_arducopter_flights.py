@@ -13,6 +13,7 @@ requests, the setpoint stream's largest gap) and the exit code.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import signal
 import time
@@ -21,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from mission.model import Mission, load_mission
-from simtools.arducopter import BINARY
+from simtools.arducopter import BINARY, GUIDED
 from simtools.arducopter_flight import FlightFacts, Rig, flight_facts, rig, start_companion
 from simtools.broker import Mosquitto
 from simtools.demo import operate_mission
@@ -60,47 +61,69 @@ end_action: land
 """
 
 
-def write_mission(tmp_path: Path, name: str, waypoints: tuple[tuple[float, float], ...] = ()) -> Path:
+def write_mission(
+    tmp_path: Path, name: str, waypoints: tuple[tuple[float, float], ...] = ()
+) -> Path:
     path = tmp_path / f"{name}.yaml"
     path.write_text(mission_yaml(name, waypoints), encoding="utf-8")
     return path
 
 
-def stuck_for_s(facts: FlightFacts, now_s: float) -> float:
-    """How long the autopilot's position has stayed within 1 m of where it is now while
-    armed in GUIDED (0 before GUIDED)."""
-    if facts.guided_s is None or not facts.track:
-        return 0.0
-    last = facts.track[-1]
-    since = last.time_s
-    for p in reversed(facts.track):
-        if p.time_s < facts.guided_s or math.dist(
-            (p.north_m, p.east_m, p.down_m), (last.north_m, last.east_m, last.down_m)
-        ) > 1.0:
-            break
-        since = p.time_s
-    return now_s - since if facts.disarmed_s is None else 0.0
+class Watch:
+    """Cheap checks while the flight runs (the tap's thread shares this process's
+    interpreter lock, so only the newest messages are read each time)."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.tap = rig.tap
+        self.positions: list[tuple[float, tuple[float, float, float]]] = []
+        self.guided = self.armed_once = self.disarmed = False
+
+    def poll(self) -> None:
+        for m in self.tap.messages[-400:]:
+            if m.to_vehicle or m.msg.get_srcSystem() != 1 or m.msg.get_srcComponent() != 1:
+                continue
+            if m.kind == "HEARTBEAT":
+                armed = bool(m.msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+                self.armed_once |= armed
+                self.guided |= armed and m.msg.custom_mode == GUIDED
+                self.disarmed |= self.armed_once and not armed
+        lpn = next(
+            (m for m in reversed(self.tap.messages[-400:]) if m.kind == "LOCAL_POSITION_NED"), None
+        )
+        if lpn is not None and self.guided:
+            self.positions.append((lpn.time_s, (lpn.msg.x, lpn.msg.y, lpn.msg.z)))
+
+    def stuck_for_s(self) -> float:
+        """How long the autopilot's position has stayed within 1 m of where it is now,
+        armed in GUIDED (0 before GUIDED and after the disarm)."""
+        if self.disarmed or not self.positions:
+            return 0.0
+        last_s, last = self.positions[-1]
+        since = last_s
+        for t, p in reversed(self.positions):
+            if math.dist(p, last) > 1.0:
+                break
+            since = t
+        return last_s - since
 
 
-async def watch(rig: Rig, proc: asyncio.subprocess.Process, until_disarmed: bool = False) -> None:
-    """Wait for the companion to exit (or, with ``until_disarmed``, for the autopilot to
-    disarm after arming); fail if the flight takes over FLIGHT_LIMIT_S or stays put in
-    GUIDED for STUCK_S (the companion is then stopped)."""
+async def watch(rig: Rig, proc: asyncio.subprocess.Process) -> None:
+    """Wait for the companion to exit; fail if the flight takes over FLIGHT_LIMIT_S or
+    stays put in GUIDED for STUCK_S (the companion is then stopped)."""
     start = time.monotonic()
-    while True:
-        facts = flight_facts(rig.tap)
-        if proc.returncode is not None or (until_disarmed and facts.disarmed_s is not None):
-            return
+    w = Watch(rig)
+    while proc.returncode is None:
+        w.poll()
         now = time.monotonic()
-        stuck = stuck_for_s(facts, now)
+        stuck = w.stuck_for_s()
         if now - start > FLIGHT_LIMIT_S or stuck > STUCK_S:
             await stop(proc)
-            reached = facts.track[-1] if facts.track else None
+            where = w.positions[-1] if w.positions else None
             pytest.fail(
                 f"flight stopped after {now - start:.0f} s (stayed put {stuck:.0f} s at "
-                f"{reached}); companion log: {(rig.workdir / 'companion.log').read_text()[-3000:]}"
+                f"{where}); companion log: {(rig.workdir / 'companion.log').read_text()[-3000:]}"
             )
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(1.0)
 
 
 async def stop(proc: asyncio.subprocess.Process) -> int:
@@ -134,13 +157,25 @@ def check_flight(facts: FlightFacts, mission: Mission) -> str:
     assert abs(end.down_m) < 0.5, end
     gap_s = facts.largest_setpoint_gap_s()
     assert len(facts.setpoint_times_s) > 200
-    assert gap_s < 0.1, f"largest setpoint gap at the autopilot {1000 * gap_s:.0f} ms"
+    assert gap_s < 0.1, where_gaps(facts)
     first_sp, last_sp = facts.setpoint_times_s[0], facts.setpoint_times_s[-1]
     return (
         f"armed->disarmed {facts.disarmed_s - facts.armed_s:.1f} s, "
         f"goal at +{reached[-1] - facts.armed_s:.1f} s, "  # type: ignore[operator]
         f"{len(facts.setpoint_times_s)} setpoints over {last_sp - first_sp:.1f} s, "
         f"largest gap {1000 * gap_s:.1f} ms"
+    )
+
+
+def where_gaps(facts: FlightFacts) -> str:
+    """The largest setpoint gaps at the autopilot and when they fell (s after GUIDED)."""
+    times = facts.setpoint_times_s
+    gaps = sorted(((b - a, a) for a, b in itertools.pairwise(times)), reverse=True)[:5]
+    t0 = facts.guided_s or times[0]
+    return (
+        "largest setpoint gaps at the autopilot: "
+        + ", ".join(f"{1000 * g:.0f} ms at +{a - t0:.1f} s" for g, a in gaps)
+        + f" (setpoints from +{times[0] - t0:.1f} to +{times[-1] - t0:.1f} s)"
     )
 
 
