@@ -33,6 +33,10 @@ from simtools.demo import DEFAULT_WORLD, DEFAULT_WORLD_HOME_NE_M
 SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
 IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+# Frames per second of the following camera: 10, as a typical companion camera (and
+# the rate the first real-ArduCopter flight used); it leaves more of the two cores to
+# the companion than the mock's 15.
+CAMERA_RATE_HZ = 10.0
 
 
 def companion_config(path: Path, camera: CameraConfig) -> Path:
@@ -60,6 +64,7 @@ async def camera_follower(
     camera: CameraConfig,
     world: Path = DEFAULT_WORLD,
     world_home_ne_m: tuple[float, float] = DEFAULT_WORLD_HOME_NE_M,
+    rate_hz: float = CAMERA_RATE_HZ,
 ) -> AsyncIterator[str]:
     """``sitl-mock camera`` following the autopilot at ``connect``; yields its MJPEG URL.
     Stopped with SIGINT; a non-zero exit raises (with the tail of its log)."""
@@ -74,6 +79,8 @@ async def camera_follower(
         f"{world_home_ne_m[0]},{world_home_ne_m[1]}",
         "--connect",
         connect,
+        "--rate-hz",
+        f"{rate_hz}",
         "--camera-size",
         f"{camera.width_px}x{camera.height_px}",
         "--camera-hfov-deg",
