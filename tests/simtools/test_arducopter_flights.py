@@ -50,8 +50,9 @@ def mission_yaml(name: str, waypoints: tuple[tuple[float, float], ...] = ()) -> 
     wps = ", ".join(f"[{n}, {e}]" for n, e in waypoints)
     return f"""
 name: {name}
-altitude_m: 8
+altitude_m: 15
 cruise_m_s: 4
+planner: hierarchical
 cost_profile: baxall
 waypoints: [{wps}]
 goal: [{GOAL_NE_M[0]}, {GOAL_NE_M[1]}]
