@@ -52,6 +52,7 @@ _SERIAL_MODULES = (
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
     "tests/simtools/test_relays.py",
+    "tests/simtools/test_arducopter_flights.py",
 )
 
 
