@@ -203,11 +203,6 @@ async def test_one_mission_mode_flies_a_goal_mission_on_arducopter(tmp_path: Pat
     print(f"one-mission goal flight: {wall_s:.0f} s wall, {summary}")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="a waypoint mission stays at waypoint 0: the planner does not replan on a "
-    "new target (being fixed in companion/planning by planner-recovery)",
-)
 @pytest.mark.timeout(420)
 async def test_one_mission_mode_flies_a_waypoint_mission_on_arducopter(tmp_path: Path) -> None:
     path = write_mission(tmp_path, "sitl-waypoints", WAYPOINTS_NE_M)
