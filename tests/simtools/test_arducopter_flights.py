@@ -140,8 +140,13 @@ async def stop(proc: asyncio.subprocess.Process) -> int:
     return proc.returncode
 
 
-def check_flight(facts: FlightFacts, mission: Mission) -> str:
-    """Every assertion on the autopilot's side; returns a one-line summary."""
+def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
+    """Every assertion on the autopilot's side; returns a one-line summary. The setpoint
+    arrival times go to ``workdir/setpoints.txt`` first (to read a gap's cause)."""
+    t0 = facts.guided_s or 0.0
+    (workdir / "setpoints.txt").write_text(
+        "".join(f"{t - t0:.4f}\n" for t in facts.setpoint_times_s), encoding="utf-8"
+    )
     # The companion asked for its streams on its own link (ArduCopter sends none unasked).
     asked = facts.interval_requests | {-s for s in facts.data_stream_requests}
     assert {LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE} <= facts.interval_requests, asked
@@ -198,7 +203,7 @@ async def test_one_mission_mode_flies_a_goal_mission_on_arducopter(tmp_path: Pat
     path = write_mission(tmp_path, "sitl-goal")
     code, facts, wall_s = await fly_one_mission(tmp_path, path)
     log = (tmp_path / "rig" / "companion.log").read_text()
-    summary = check_flight(facts, load_mission(path))
+    summary = check_flight(facts, load_mission(path), tmp_path / "rig")
     assert code == 0, log[-3000:]
     print(f"one-mission goal flight: {wall_s:.0f} s wall, {summary}")
 
@@ -207,7 +212,7 @@ async def test_one_mission_mode_flies_a_goal_mission_on_arducopter(tmp_path: Pat
 async def test_one_mission_mode_flies_a_waypoint_mission_on_arducopter(tmp_path: Path) -> None:
     path = write_mission(tmp_path, "sitl-waypoints", WAYPOINTS_NE_M)
     code, facts, wall_s = await fly_one_mission(tmp_path, path)
-    summary = check_flight(facts, load_mission(path))
+    summary = check_flight(facts, load_mission(path), tmp_path / "rig")
     assert code == 0
     print(f"one-mission waypoint flight: {wall_s:.0f} s wall, {summary}")
 
@@ -239,6 +244,6 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_on_arducopter(tmp_path: Pat
     wall_s = time.monotonic() - started
     assert log.ack.get("accepted") is True and log.start_ack.get("accepted") is True, log
     assert log.transitions[-1] == "done", log.transitions
-    summary = check_flight(facts, load_mission(path))
+    summary = check_flight(facts, load_mission(path), tmp_path / "rig")
     assert code == 0, (tmp_path / "rig" / "companion.log").read_text()[-3000:]
     print(f"service flight over MQTT: {wall_s:.0f} s wall, {summary}")
