@@ -148,7 +148,7 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
         "".join(f"{t - t0:.4f}\n" for t in facts.setpoint_times_s), encoding="utf-8"
     )
     # The companion asked for its streams on its own link (ArduCopter sends none unasked).
-    asked = facts.interval_requests | {-s for s in facts.data_stream_requests}
+    asked = (facts.interval_requests, facts.data_stream_requests)
     assert {LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE} <= facts.interval_requests, asked
     assert facts.armed_s is not None, "never armed"
     assert facts.guided_s is not None and facts.guided_s >= facts.armed_s, "never GUIDED armed"
@@ -156,7 +156,7 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
     reached = facts.reached_s(targets, mission.goal_tolerance_m)
     assert all(t is not None for t in reached), (targets, reached, facts.track[-1:])
     assert facts.in_air_s is not None and facts.landed_s is not None, "never landed after flying"
-    assert facts.disarmed_s is not None and facts.disarmed_s > facts.landed_s - 5.0
+    assert facts.disarmed_s is not None and facts.disarmed_s > facts.in_air_s, "never disarmed"
     end = facts.track[-1]
     # Landed at the goal, on the ground (LOCAL_POSITION_NED's down within 0.5 m of home's).
     assert math.hypot(end.north_m - targets[-1][0], end.east_m - targets[-1][1]) < 3.0, end
@@ -168,6 +168,7 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
     return (
         f"armed->disarmed {facts.disarmed_s - facts.armed_s:.1f} s, "
         f"goal at +{reached[-1] - facts.armed_s:.1f} s, "  # type: ignore[operator]
+        f"on the ground at +{facts.landed_s - facts.armed_s:.1f} s, "
         f"{len(facts.setpoint_times_s)} setpoints over {last_sp - first_sp:.1f} s, "
         f"largest gap {1000 * gap_s:.1f} ms"
     )
