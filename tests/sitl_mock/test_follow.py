@@ -160,3 +160,35 @@ async def test_the_camera_follows_the_autopilots_position_on_a_link_of_its_own()
         finally:
             stop.set_result(None)
             await asyncio.wait_for(serving, 10.0)
+
+
+def test_the_command_line_builds_the_follower_and_refuses_a_bad_url(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from sitl_mock.cli import build_parser, follow_config_from_args, main
+
+    args = build_parser().parse_args(
+        [
+            "camera",
+            "--world",
+            str(BAXALL),
+            "--connect",
+            "tcpout://127.0.0.1:5772",
+            "--rate-hz",
+            "10",
+            "--world-home",
+            "10,20",
+            "--camera-size",
+            "320x240",
+            "--camera-pitch-deg",
+            "30",
+        ]
+    )
+    config = follow_config_from_args(args)
+    assert config.connect == "tcpout://127.0.0.1:5772" and config.world == BAXALL
+    assert config.world_home_ne_m == (10.0, 20.0)
+    assert config.camera.rate_hz == 10.0 and config.camera.port == 0
+    assert (config.camera.camera.width_px, config.camera.camera.height_px) == (320, 240)
+    assert config.camera.camera.mount_pitch_rad == pytest.approx(math.radians(30.0))
+    code = main(["camera", "--world", str(BAXALL), "--connect", "serial:/dev/ttyACM0"])
+    assert code == 2 and "--connect 'serial:/dev/ttyACM0'" in capsys.readouterr().err
