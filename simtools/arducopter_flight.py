@@ -37,6 +37,9 @@ IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
 # the rate the first real-ArduCopter flight used); it leaves more of the two cores to
 # the companion than the mock's 15.
 CAMERA_RATE_HZ = 10.0
+# The pose rate the follower asks for on its own link: twice the companion's 20 Hz,
+# so that a request that leaked onto the companion's link would show in its rate.
+FOLLOWER_STREAM_HZ = 40.0
 
 
 def companion_config(path: Path, camera: CameraConfig) -> Path:
@@ -65,6 +68,7 @@ async def camera_follower(
     world: Path = DEFAULT_WORLD,
     world_home_ne_m: tuple[float, float] = DEFAULT_WORLD_HOME_NE_M,
     rate_hz: float = CAMERA_RATE_HZ,
+    stream_hz: float = FOLLOWER_STREAM_HZ,
 ) -> AsyncIterator[str]:
     """``sitl-mock camera`` following the autopilot at ``connect``; yields its MJPEG URL.
     Stopped with SIGINT; a non-zero exit raises (with the tail of its log)."""
@@ -81,6 +85,8 @@ async def camera_follower(
         connect,
         "--rate-hz",
         f"{rate_hz}",
+        "--stream-hz",
+        f"{stream_hz}",
         "--camera-size",
         f"{camera.width_px}x{camera.height_px}",
         "--camera-hfov-deg",
@@ -209,6 +215,13 @@ class FlightFacts:
     landed_s: float | None
     track: tuple[TrackPoint, ...]
     setpoint_times_s: tuple[float, ...]
+
+    def position_rate_hz(self, from_s: float, to_s: float) -> float:
+        """LOCAL_POSITION_NED per second on this link between two local times."""
+        times = [p.time_s for p in self.track if from_s <= p.time_s <= to_s]
+        if len(times) < 2:
+            return 0.0
+        return (len(times) - 1) / (times[-1] - times[0])
 
     def largest_setpoint_gap_s(self) -> float:
         return max((b - a for a, b in itertools.pairwise(self.setpoint_times_s)), default=math.inf)

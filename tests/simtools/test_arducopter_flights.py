@@ -23,7 +23,14 @@ import pytest
 
 from mission.model import Mission, load_mission
 from simtools.arducopter import BINARY, GUIDED
-from simtools.arducopter_flight import FlightFacts, Rig, flight_facts, rig, start_companion
+from simtools.arducopter_flight import (
+    FOLLOWER_STREAM_HZ,
+    FlightFacts,
+    Rig,
+    flight_facts,
+    rig,
+    start_companion,
+)
 from simtools.broker import Mosquitto
 from simtools.demo import operate_mission
 
@@ -161,6 +168,10 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
     # Landed at the goal, on the ground (LOCAL_POSITION_NED's down within 0.5 m of home's).
     assert math.hypot(end.north_m - targets[-1][0], end.east_m - targets[-1][1]) < 3.0, end
     assert abs(end.down_m) < 0.5, end
+    # The companion's link kept the companion's rate (20 Hz), not the follower's 40 Hz
+    # asked for on SERIAL1: the follower leaves the companion's link alone.
+    rate_hz = facts.position_rate_hz(facts.guided_s, facts.landed_s)
+    assert 10.0 < rate_hz < 0.75 * FOLLOWER_STREAM_HZ, f"LOCAL_POSITION_NED at {rate_hz:.1f} Hz"
     gap_s = facts.largest_setpoint_gap_s()
     assert len(facts.setpoint_times_s) > 200
     assert gap_s < 0.1, where_gaps(facts)
@@ -170,7 +181,7 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
         f"goal at +{reached[-1] - facts.armed_s:.1f} s, "  # type: ignore[operator]
         f"on the ground at +{facts.landed_s - facts.armed_s:.1f} s, "
         f"{len(facts.setpoint_times_s)} setpoints over {last_sp - first_sp:.1f} s, "
-        f"largest gap {1000 * gap_s:.1f} ms"
+        f"largest gap {1000 * gap_s:.1f} ms, LOCAL_POSITION_NED {rate_hz:.1f} Hz"
     )
 
 
