@@ -173,16 +173,18 @@ def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
     rate_hz = facts.position_rate_hz(facts.guided_s, facts.landed_s)
     assert 10.0 < rate_hz < 0.75 * FOLLOWER_STREAM_HZ, f"LOCAL_POSITION_NED at {rate_hz:.1f} Hz"
     gap_s = facts.largest_setpoint_gap_s()
-    assert len(facts.setpoint_times_s) > 200
-    assert gap_s < 0.1, where_gaps(facts)
     first_sp, last_sp = facts.setpoint_times_s[0], facts.setpoint_times_s[-1]
-    return (
+    summary = (
         f"armed->disarmed {facts.disarmed_s - facts.armed_s:.1f} s, "
         f"goal at +{reached[-1] - facts.armed_s:.1f} s, "  # type: ignore[operator]
         f"on the ground at +{facts.landed_s - facts.armed_s:.1f} s, "
         f"{len(facts.setpoint_times_s)} setpoints over {last_sp - first_sp:.1f} s, "
         f"largest gap {1000 * gap_s:.1f} ms, LOCAL_POSITION_NED {rate_hz:.1f} Hz"
     )
+    print(f"flight facts: {summary}")
+    assert len(facts.setpoint_times_s) > 200
+    assert gap_s < 0.1, where_gaps(facts)
+    return summary
 
 
 def where_gaps(facts: FlightFacts) -> str:
