@@ -55,6 +55,7 @@ _SERIAL_MODULES = (
     "tests/simtools/test_relays.py",
     "tests/companion/test_cli_exit.py",
     "tests/companion/test_cli_exit_arducopter.py",
+    "tests/simtools/test_arducopter_flights.py",
 )
 
 
