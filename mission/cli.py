@@ -1,4 +1,11 @@
-"""``mission``: check mission files before they are uploaded or flown."""
+"""``mission validate`` and ``mission schema``: check mission files before they are
+uploaded or flown.
+
+These two need nothing but the document schema; the ``mission`` console command
+adds the operator's commands over MQTT (``companion.mqtt.operator_cli``, which
+registers these with :func:`add_document_commands`). ``python -m mission`` runs
+these two alone.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +15,35 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from mission.model import MissionError, MissionRejected, load_mission, mission_schema
-from mission.operator import add_operator_commands
+
+
+def add_document_commands(sub: Any) -> None:
+    """Register ``validate`` and ``schema``; each sets ``handler`` (args -> exit code)."""
+    validate = sub.add_parser("validate", help="validate mission YAML files")
+    validate.add_argument("files", type=Path, nargs="+")
+    validate.set_defaults(handler=_validate)
+    schema = sub.add_parser("schema", help="print the JSON Schema of a mission document")
+    schema.set_defaults(handler=_schema)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m mission``: ``validate`` and ``schema``."""
     parser = argparse.ArgumentParser(prog="mission", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    validate = sub.add_parser("validate", help="validate mission YAML files")
-    validate.add_argument("files", type=Path, nargs="+")
-    sub.add_parser("schema", help="print the JSON Schema of a mission document")
-    add_operator_commands(sub)  # upload, start ... land, status, watch (mission/operator.py)
+    add_document_commands(sub)
     args = parser.parse_args(argv)
-    if getattr(args, "handler", None) is not None:
-        return int(args.handler(args))
-    if args.command == "schema":
-        sys.stdout.write(schema_text())
-        return 0
+    return int(args.handler(args))
+
+
+def _schema(args: argparse.Namespace) -> int:
+    sys.stdout.write(schema_text())
+    return 0
+
+
+def _validate(args: argparse.Namespace) -> int:
     failed = 0
     for path in args.files:
         try:

@@ -33,10 +33,19 @@ vehicle's home (the EKF origin), the frame the companion flies in. In the
 once the EKF origin is known (the application does that before it builds
 its map).
 
-Every document goes through one path (:func:`parse_mission_payload`): size,
-UTF-8, a restricted YAML reading (no anchors, aliases, merge keys, custom
-tags, duplicate keys, second documents or deep nesting), then the pydantic
-model. Every error comes back as a :class:`FieldError` (path, reason).
+Every document goes through one path (:func:`parse_mission_payload`): the
+restricted reader of :mod:`mission.document` (size, UTF-8, no anchors, aliases,
+merge keys, custom tags, duplicate keys, second documents or deep nesting), then
+the pydantic model here. Every error comes back as a
+:class:`~mission.errors.FieldError` (path, reason).
+
+The package: :mod:`mission.errors` (the errors), :mod:`mission.document` (the
+reader), :mod:`mission.points` (points, polygons, the fence),
+:mod:`mission.overrides` (planner weights, failsafe settings) and this module
+(the mission, its cross-field checks, parsing and the digest). The names a
+mission chooses from (planners, cost profiles, actions) are
+:mod:`companion.core.choices`. The package imports nothing of the companion but
+its core (an import-linter contract).
 """
 
 from __future__ import annotations
@@ -44,366 +53,52 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Annotated, Any, Literal, Protocol
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-import numpy.typing as npt
-import yaml
 from pydantic import (
     AfterValidator,
-    AllowInfNan,
     BaseModel,
     ConfigDict,
-    Discriminator,
     Field,
     PlainSerializer,
     Strict,
-    Tag,
     ValidationError,
     field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
 
+from companion.core.choices import COST_PROFILES, END_ACTIONS, PLANNER_KINDS
 from companion.core.geodesy import geodetic_to_ned
 from companion.core.taxonomy import NAMES as CLASS_NAMES
+from mission.document import MAX_MISSION_BYTES, read_mission_document
+from mission.errors import FieldError, MissionError, MissionRejected
+from mission.errors import reject as _reject
+from mission.overrides import MissionFailsafe, PlannerWeights
+from mission.points import (
+    MODEL_CONFIG,
+    POINT_TAGS,
+    Geofence,
+    GeoRaw,
+    Number,
+    Point,
+    PointGeo,
+    PointNE,
+    Polygon,
+    inside_all,
+    metres,
+    point_in_polygon,
+)
 
-PLANNERS = ("dwa", "semantic-dwa", "hierarchical")
-END_ACTIONS = ("land", "rtl", "hold")
-FRAMES = ("local_ned", "global")
-COST_PROFILES = ("default", "baxall", "singapore", "paper-literal")
-"""The names of ``companion.planning.costs.PROFILES`` (kept equal by a test: the
-mission package stays light for the upload bridge)."""
-
-MAX_MISSION_BYTES = 256 * 1024
-"""Largest payload accepted, bytes (checked before anything is parsed)."""
-MAX_DEPTH = 8
-"""Deepest nesting of mappings and lists a document may have (a mission needs 4)."""
+MissionFrame = Literal["local_ned", "global"]
+FRAMES: tuple[MissionFrame, ...] = get_args(MissionFrame)
 MAX_WAYPOINTS = 200
 MAX_ZONES = 64
-MAX_VERTICES = 256
 MAX_NAME_CHARS = 64
-MAX_LOCAL_M = 20_000.0
-"""Largest |north| or |east| of a local point, metres (the flat-earth frame's reach)."""
-
-Number = Annotated[float, Strict(), AllowInfNan(False)]
-"""A finite int or float: no string, no bool, no NaN or infinity."""
-
-
-class MissionError(ValueError):
-    """A mission file that cannot be flown. ``field`` names where, ``reason`` why."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        super().__init__(f"{field}: {reason}")
-        self.field = field
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class FieldError:
-    """One problem of a document: ``path`` like ``goal.north_m``, ``no_fly[0]``,
-    ``waypoints[2][1]``, or ``<document>`` for the document as a whole."""
-
-    path: str
-    reason: str
-
-
-class MissionRejected(MissionError):
-    """A refused document with every problem found (``errors``); ``field`` and
-    ``reason`` are the first one's."""
-
-    def __init__(self, errors: Sequence[FieldError]) -> None:
-        errs = tuple(errors) or (FieldError("<document>", "rejected"),)
-        super().__init__(errs[0].path, errs[0].reason)
-        self.errors: tuple[FieldError, ...] = errs
-        self.args = ("; ".join(f"{e.path}: {e.reason}" for e in errs),)
-
-
-def _reject(path: str, reason: str) -> MissionRejected:
-    return MissionRejected((FieldError(path, reason),))
-
-
-_MODEL = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, hide_input_in_errors=True)
-
-
-def _pair_schema(schema: dict[str, Any], first: str, second: str) -> None:
-    """A point's JSON Schema: the mapping, or the two-number list ``[first, second]``."""
-    obj = {k: schema.pop(k) for k in list(schema) if k not in ("title", "description")}
-    props = obj["properties"]
-    schema["anyOf"] = [
-        obj,
-        {
-            "type": "array",
-            "prefixItems": [props[first], props[second]],
-            "items": False,
-            "minItems": 2,
-            "maxItems": 2,
-        },
-    ]
-
-
-def _from_pair(data: Any, first: str, second: str) -> Any:
-    if isinstance(data, _GeoRaw):
-        data = data.value
-    if isinstance(data, list | tuple):
-        if len(data) != 2:
-            raise PydanticCustomError(
-                "point_shape", "a point is [{first}, {second}]", {"first": first, "second": second}
-            )
-        return {first: data[0], second: data[1]}
-    if not isinstance(data, dict | BaseModel):
-        raise PydanticCustomError(
-            "point_type",
-            "a point is [{first}, {second}] or a mapping with {first} and {second}",
-            {"first": first, "second": second},
-        )
-    return data
-
-
-_UNSET: Any = object()
-
-
-class PointNE(BaseModel):
-    """A point in metres north and east of home; written ``{north_m, east_m}`` or
-    ``[north, east]``."""
-
-    model_config = ConfigDict(
-        **_MODEL, json_schema_extra=lambda s: _pair_schema(s, "north_m", "east_m")
-    )
-
-    north_m: Number = Field(
-        ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, description="metres north of home (the EKF origin)"
-    )
-    east_m: Number = Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, description="metres east of home")
-
-    def __init__(self, north_m: Any = _UNSET, east_m: Any = _UNSET, /, **data: Any) -> None:
-        # Positional ``PointNE(north, east)`` as the dataclass it replaces took them.
-        if north_m is not _UNSET:
-            data["north_m"] = north_m
-        if east_m is not _UNSET:
-            data["east_m"] = east_m
-        super().__init__(**data)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _pair(cls, data: Any) -> Any:
-        return _from_pair(data, "north_m", "east_m")
-
-
-class PointGeo(BaseModel):
-    """A point of a ``global``-frame mission: WGS-84 degrees, ``{lat_deg, lon_deg}``
-    or ``[lat, lon]``. It has no north/east until :meth:`Mission.to_local`."""
-
-    model_config = ConfigDict(
-        **_MODEL, json_schema_extra=lambda s: _pair_schema(s, "lat_deg", "lon_deg")
-    )
-
-    lat_deg: Number = Field(ge=-90.0, le=90.0, description="latitude, degrees north")
-    lon_deg: Number = Field(ge=-180.0, le=180.0, description="longitude, degrees east")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _pair(cls, data: Any) -> Any:
-        return _from_pair(data, "lat_deg", "lon_deg")
-
-    @property
-    def north_m(self) -> float:
-        """Always raises: a global point must be resolved first (:meth:`Mission.to_local`)."""
-        raise MissionError("frame", "a global-frame point has no north_m: use Mission.to_local")
-
-    @property
-    def east_m(self) -> float:
-        """Always raises, as :attr:`north_m`."""
-        raise MissionError("frame", "a global-frame point has no east_m: use Mission.to_local")
-
-
-@dataclass(frozen=True)
-class _GeoRaw:
-    """A raw point of a global-frame document, marked so that it validates as PointGeo."""
-
-    value: Any
-
-
-def _point_kind(value: Any) -> str:
-    return "geo" if isinstance(value, _GeoRaw | PointGeo) else "ne"
-
-
-Point = Annotated[
-    Annotated[PointNE, Tag("ne")] | Annotated[PointGeo, Tag("geo")],
-    Discriminator(_point_kind),
-]
-"""A point in the mission's frame: PointNE (``local_ned``) or PointGeo (``global``)."""
-_POINT_TAGS = frozenset({"ne", "geo"})
-
-
-class _NE(Protocol):
-    @property
-    def north_m(self) -> float: ...
-    @property
-    def east_m(self) -> float: ...
-
-
-def point_in_polygon(point: _NE, polygon: Sequence[_NE]) -> bool:
-    """Even-odd rule, in metres north/east."""
-    return _inside((point.north_m, point.east_m), [(p.north_m, p.east_m) for p in polygon])
-
-
-def _inside(point: tuple[float, float], polygon: Sequence[tuple[float, float]]) -> bool:
-    inside = False
-    n = len(polygon)
-    pn, pe = point
-    for i in range(n):
-        (an, ae), (bn, be) = polygon[i], polygon[(i + 1) % n]
-        if (ae > pe) != (be > pe):
-            t = (pe - ae) / (be - ae)
-            if pn < an + t * (bn - an):
-                inside = not inside
-    return inside
-
-
-def _inside_all(
-    points: npt.NDArray[np.float64], polygon: Sequence[tuple[float, float]]
-) -> list[bool]:
-    """:func:`_inside` for every (north, east) row of ``points`` at once (the largest
-    document holds thousands of vertices and hundreds of targets)."""
-    poly = np.asarray(polygon, np.float64)
-    an, ae = poly[:, 0], poly[:, 1]
-    bn, be = np.roll(an, -1), np.roll(ae, -1)
-    pn, pe = points[:, 0:1], points[:, 1:2]
-    crosses = (ae > pe) != (be > pe)
-    # Edges that do not cross the point's east line give inf/nan here, masked out.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (pe - ae) / (be - ae)
-        hits = crosses & (pn < an + t * (bn - an))
-    return [bool(x) for x in np.count_nonzero(hits, axis=1) % 2 == 1]
-
-
-def _metres(
-    points: Sequence[PointNE | PointGeo], ref: PointGeo | None
-) -> list[tuple[float, float]]:
-    """North/east metres of ``points``: as they are, or (global) about ``ref``: the
-    flat-earth map is affine, so inclusion and zero area are the same either way."""
-    out: list[tuple[float, float]] = []
-    for p in points:
-        if isinstance(p, PointGeo):
-            assert ref is not None
-            n, e, _ = geodetic_to_ned(p.lat_deg, p.lon_deg, 0.0, ref.lat_deg, ref.lon_deg, 0.0)
-            out.append((n, e))
-        else:
-            out.append((p.north_m, p.east_m))
-    return out
-
-
-def _nonzero_area(polygon: tuple[PointNE | PointGeo, ...]) -> tuple[PointNE | PointGeo, ...]:
-    first = polygon[0]
-    pts = _metres(polygon, first if isinstance(first, PointGeo) else None)
-    area2 = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(pts, pts[1:] + pts[:1], strict=True))
-    if abs(area2) < 1e-6:
-        raise PydanticCustomError("polygon_area", "polygon has zero area")
-    return polygon
-
-
-Polygon = Annotated[
-    tuple[Point, ...],
-    Field(min_length=3, max_length=MAX_VERTICES, description="vertices, at least 3"),
-    AfterValidator(_nonzero_area),
-]
-
-
-class Geofence(BaseModel):
-    """Where the vehicle may be: inside ``polygon``, at most ``max_altitude_m`` above home."""
-
-    model_config = _MODEL
-
-    polygon: Polygon
-    max_altitude_m: Number = Field(
-        default=120.0, ge=2.0, le=500.0, description="the ceiling, metres above home"
-    )
-
-    def __init__(self, polygon: Any = _UNSET, max_altitude_m: Any = _UNSET, /, **data: Any) -> None:
-        # Positional ``Geofence(polygon, ceiling)`` as the dataclass it replaces took them.
-        if polygon is not _UNSET:
-            data["polygon"] = polygon
-        if max_altitude_m is not _UNSET:
-            data["max_altitude_m"] = max_altitude_m
-        super().__init__(**data)
-
-
-class PlannerWeights(BaseModel):
-    """Overrides of the local planner's critic weights (``companion.planning.critics``,
-    ``progress`` objective); None keeps the planner's own value."""
-
-    model_config = _MODEL
-
-    progress: Number | None = Field(default=None, ge=0.0, le=1000.0, description="per cost-metre")
-    heading: Number | None = Field(
-        default=None, ge=0.0, le=1000.0, description="cost-metres, 0..1 score"
-    )
-    clearance: Number | None = Field(
-        default=None, ge=0.0, le=1000.0, description="cost-metres, 0..1 score"
-    )
-    speed: Number | None = Field(
-        default=None, ge=0.0, le=1000.0, description="cost-metres, 0..1 score"
-    )
-    exposure: Number | None = Field(
-        default=None,
-        ge=0.0,
-        le=10000.0,
-        description="cost-metres per cost-second (default k * cruise speed)",
-    )
-    discount_per_s: Number | None = Field(
-        default=None,
-        ge=0.0,
-        le=10.0,
-        description="the 0.2 of e^(-0.2 t) in the exposure critic, 1/s",
-    )
-
-    def critic_overrides(self) -> dict[str, float]:
-        """The critic weights set (``CriticWeights`` field names), without the discount."""
-        return {
-            k: v for k, v in self.model_dump().items() if k != "discount_per_s" and v is not None
-        }
-
-
-class MissionFailsafe(BaseModel):
-    """Per-mission failsafe settings; each is a ``FailsafeConfig`` field of the same
-    name, None keeps the application's: thresholds and timeouts that depend on the
-    mission (its length, where it flies) and the actions the runner can command
-    (``low_battery_action``, ``link_lost_action``)."""
-
-    model_config = _MODEL
-
-    low_battery_pct: Number | None = Field(
-        default=None,
-        ge=0.0,
-        lt=100.0,
-        description="at or below this charge, %: the low_battery_action (rtl or land)",
-    )
-    camera_end_after_s: Number | None = Field(
-        default=None, gt=0.0, le=600.0, description="no camera frame this long: the end action, s"
-    )
-    link_wait_s: Number | None = Field(
-        default=None, gt=0.0, le=600.0, description="after a MAVLink loss, wait this long for it, s"
-    )
-    no_admissible_hold_s: Number | None = Field(
-        default=None, gt=0.0, le=600.0, description="no admissible trajectory this long: hold, s"
-    )
-    low_battery_action: Literal["rtl", "land"] | None = Field(
-        default=None,
-        description="at low_battery_pct: rtl (return to launch) or land (where it is)",
-    )
-    link_lost_action: Literal["hold", "rtl", "land"] | None = Field(
-        default=None,
-        description="once MAVLink is back within link_wait_s: hold (mission aborted), rtl or land",
-    )
-
-    def overrides(self) -> dict[str, float | str]:
-        """The settings given, by ``FailsafeConfig`` field name."""
-        return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
 def _known_class(name: str) -> str:
@@ -435,13 +130,13 @@ def _one_of(names: tuple[str, ...]) -> Any:
 
 # Typed ``str`` for callers (a planner kind read from a setting is a str), an enum
 # in the schema.
-PlannerKind = Annotated[
-    str, Strict(), _one_of(PLANNERS), Field(json_schema_extra={"enum": list(PLANNERS)})
+_PlannerKind = Annotated[
+    str, Strict(), _one_of(PLANNER_KINDS), Field(json_schema_extra={"enum": list(PLANNER_KINDS)})
 ]
-CostProfileName = Annotated[
+_CostProfileName = Annotated[
     str, Strict(), _one_of(COST_PROFILES), Field(json_schema_extra={"enum": list(COST_PROFILES)})
 ]
-EndAction = Annotated[
+_EndAction = Annotated[
     str, Strict(), _one_of(END_ACTIONS), Field(json_schema_extra={"enum": list(END_ACTIONS)})
 ]
 
@@ -459,11 +154,11 @@ class Mission(BaseModel):
     north/east of home (frame local_ned, ``[north, east]`` or ``{north_m, east_m}``)
     or WGS-84 degrees (frame global, ``[lat, lon]`` or ``{lat_deg, lon_deg}``)."""
 
-    model_config = ConfigDict(**_MODEL, title="Mission")
+    model_config = ConfigDict(**MODEL_CONFIG, title="Mission")
 
     name: Name = Field(description="1 to 64 printable characters")
     id: Name | None = Field(default=None, description="mission id; None: the name")
-    frame: Literal["local_ned", "global"] = Field(
+    frame: MissionFrame = Field(
         default="local_ned",
         description="local_ned: points in metres north/east of home; "
         "global: points in WGS-84 degrees",
@@ -476,11 +171,11 @@ class Mission(BaseModel):
         description="take-off and cruise altitude, metres above home",
     )
     cruise_m_s: Number = Field(default=3.0, ge=0.2, le=15.0, description="cruise speed, m/s")
-    planner: PlannerKind = Field(default="semantic-dwa", description="the planner kind")
+    planner: _PlannerKind = Field(default="semantic-dwa", description="the planner kind")
     planner_weights: PlannerWeights = Field(
         default=PlannerWeights(), description="critic weight overrides; unset: the planner's"
     )
-    cost_profile: CostProfileName = Field(default="default", description="the class-cost table")
+    cost_profile: _CostProfileName = Field(default="default", description="the class-cost table")
     cost_overrides: Annotated[
         Mapping[ClassName, Annotated[Number, Field(ge=0.0, le=1.0)]],
         Field(
@@ -499,7 +194,7 @@ class Mission(BaseModel):
     goal_tolerance_m: Number = Field(
         default=2.0, ge=0.2, le=50.0, description="a target counts as reached within this, metres"
     )
-    end_action: EndAction = Field(default="land", description="once the goal is reached")
+    end_action: _EndAction = Field(default="land", description="once the goal is reached")
     failsafe: MissionFailsafe = Field(
         default=MissionFailsafe(),
         description="failsafe setting overrides; unset: the application's",
@@ -526,7 +221,7 @@ class Mission(BaseModel):
 
         def point(value: Any) -> Any:
             # A model instance keeps its own kind (a wrong one is named below).
-            return value if isinstance(value, BaseModel) else _GeoRaw(value)
+            return value if isinstance(value, BaseModel) else GeoRaw(value)
 
         def points(value: Any) -> Any:
             return [point(p) for p in value] if isinstance(value, list) else value
@@ -559,18 +254,18 @@ class Mission(BaseModel):
         ref = self.goal if isinstance(self.goal, PointGeo) else None
         order = sorted(range(len(targets)), key=lambda i: _target_order(targets[i][0]))
         paths = [targets[i][0] for i in order]
-        where = np.asarray(_metres([targets[i][1] for i in order], ref), np.float64)
+        where = np.asarray(metres([targets[i][1] for i in order], ref), np.float64)
         if self.geofence is not None:
             if self.altitude_m > self.geofence.max_altitude_m:
                 errors.append(FieldError("altitude_m", "above geofence.max_altitude_m"))
-            inside = _inside_all(where, _metres(self.geofence.polygon, ref))
+            inside = inside_all(where, metres(self.geofence.polygon, ref))
             errors += [
                 FieldError(p, "outside the geofence")
                 for p, i in zip(paths, inside, strict=True)
                 if not i
             ]
         for j, zone in enumerate(self.no_fly):
-            inside = _inside_all(where, _metres(zone, ref))
+            inside = inside_all(where, metres(zone, ref))
             errors += [
                 FieldError(p, f"inside no_fly[{j}]")
                 for p, i in zip(paths, inside, strict=True)
@@ -665,7 +360,7 @@ def _path(loc: tuple[int | str, ...], raw: Any) -> str:
     parts = list(loc)
     if parts and isinstance(parts[0], str):
         at = _TAG_AT.get(parts[0])
-        if at is not None and len(parts) > at and parts[at] in _POINT_TAGS:
+        if at is not None and len(parts) > at and parts[at] in POINT_TAGS:
             del parts[at]
     out, node = "", raw
     for part in parts:
@@ -718,201 +413,17 @@ def _kind(value: Any) -> str:
     )
 
 
-# ------------------------------------------------------------------ reading
-
-
-_SCALAR_TAGS = frozenset(f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null"))
-_Loader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-
-
-def _yaml_data(text: str) -> Any:
-    """One YAML document as plain dicts, lists and scalars, built from the parser's
-    events: anchors, aliases, merge keys, tags other than the standard scalars,
-    complex or duplicate keys, a second document and nesting deeper than
-    MAX_DEPTH are refused as they arrive (nothing is ever expanded)."""
-    loader = _Loader(text)
-    try:
-        return _build(loader)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise _reject("<document>", f"not valid YAML{where}: {exc.problem}") from None
-    except yaml.YAMLError as exc:
-        raise _reject("<document>", f"not valid YAML: {exc}") from None
-    finally:
-        loader.dispose()
-
-
-class _Frame:
-    __slots__ = ("container", "key", "path")
-
-    def __init__(self, container: dict[Any, Any] | list[Any], path: str) -> None:
-        self.container = container
-        self.key: Any = _NO_KEY
-        self.path = path
-
-
-_NO_KEY = object()
-
-
-def _build(loader: Any) -> Any:
-    stack: list[_Frame] = []
-    documents = 0
-    result: Any = None
-
-    def line(event: Any) -> str:
-        return f"line {event.start_mark.line + 1}"
-
-    def child_path(frame: _Frame | None) -> str:
-        if frame is None:
-            return "<document>"
-        if isinstance(frame.container, list):
-            return f"{frame.path}[{len(frame.container)}]"
-        base = "" if frame.path == "<document>" else f"{frame.path}."
-        return f"{base}{frame.key}"
-
-    def put(value: Any, event: Any) -> None:
-        nonlocal result
-        if not stack:
-            result = value
-            return
-        top = stack[-1]
-        if isinstance(top.container, list):
-            top.container.append(value)
-        elif top.key is _NO_KEY:
-            if isinstance(value, dict | list):
-                raise _reject(top.path, f"{line(event)}: keys must be scalars")
-            if value in top.container:
-                raise _reject(child_path_key(top, value), f"{line(event)}: duplicate key")
-            top.key = value
-        else:
-            top.container[top.key] = value
-            top.key = _NO_KEY
-
-    def child_path_key(frame: _Frame, key: Any) -> str:
-        base = "" if frame.path == "<document>" else f"{frame.path}."
-        return f"{base}{key}"
-
-    while loader.check_event():
-        event = loader.get_event()
-        if isinstance(event, yaml.DocumentStartEvent):
-            documents += 1
-            if documents > 1:
-                raise _reject("<document>", f"{line(event)}: one YAML document per mission")
-            continue
-        if isinstance(event, yaml.AliasEvent):
-            raise _reject("<document>", f"{line(event)}: aliases are not accepted")
-        if isinstance(event, yaml.NodeEvent) and event.anchor is not None:
-            raise _reject("<document>", f"{line(event)}: anchors are not accepted")
-        if isinstance(event, yaml.CollectionStartEvent):
-            if event.tag is not None:
-                raise _reject("<document>", f"{line(event)}: tag {event.tag} is not accepted")
-            if len(stack) >= MAX_DEPTH:
-                raise _reject("<document>", f"{line(event)}: nested deeper than {MAX_DEPTH}")
-            container: dict[Any, Any] | list[Any] = (
-                {} if isinstance(event, yaml.MappingStartEvent) else []
-            )
-            frame = _Frame(container, child_path(stack[-1] if stack else None))
-            if stack and isinstance(stack[-1].container, dict) and stack[-1].key is _NO_KEY:
-                put(container, event)  # a collection as a key: refused there
-            stack.append(frame)
-        elif isinstance(event, yaml.CollectionEndEvent):
-            done = stack.pop()
-            put(done.container, event)
-        elif isinstance(event, yaml.ScalarEvent):
-            put(_scalar(loader, event), event)
-    if documents == 0:
-        return None
-    return result
-
-
-def _scalar(loader: Any, event: Any) -> Any:
-    if event.tag is not None and event.tag != "!":
-        tag = event.tag
-        if tag.startswith("!!"):
-            tag = "tag:yaml.org,2002:" + tag[2:]
-        if tag not in _SCALAR_TAGS:
-            raise _reject(
-                "<document>",
-                f"line {event.start_mark.line + 1}: tag {event.tag} is not accepted",
-            )
-    else:
-        tag = loader.resolve(yaml.ScalarNode, event.value, event.implicit)
-    if tag == "tag:yaml.org,2002:merge":
-        raise _reject(
-            "<document>", f"line {event.start_mark.line + 1}: merge keys (<<) are not accepted"
-        )
-    if tag not in _SCALAR_TAGS:
-        # An implicit timestamp, binary or value: text, as YAML 1.2 and JSON read it.
-        tag = "tag:yaml.org,2002:str"
-    node = yaml.ScalarNode(tag, event.value, event.start_mark, event.end_mark, event.style)
-    return loader.construct_object(node)
-
-
-def _json_data(text: str) -> Any:
-    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for key, value in items:
-            if key in out:
-                raise _reject(key, "duplicate key")
-            out[key] = value
-        return out
-
-    try:
-        data = json.loads(text, object_pairs_hook=pairs)
-    except RecursionError:
-        raise _reject("<document>", f"nested deeper than {MAX_DEPTH}") from None
-    todo: list[tuple[Any, int]] = [(data, 0)]
-    while todo:
-        value, depth = todo.pop()
-        if isinstance(value, dict | list):
-            if depth >= MAX_DEPTH:
-                raise _reject("<document>", f"nested deeper than {MAX_DEPTH}")
-            items = value.values() if isinstance(value, dict) else value
-            todo.extend((v, depth + 1) for v in items)
-    return data
-
-
-def _document(payload: bytes | bytearray, max_bytes: int) -> Any:
-    if not isinstance(payload, bytes | bytearray):
-        raise _reject("<document>", f"a payload is bytes, got {type(payload).__name__}")
-    if len(payload) > max_bytes:
-        raise _reject("<document>", f"{len(payload)} bytes, more than the {max_bytes} accepted")
-    try:
-        text = bytes(payload).decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise _reject("<document>", f"not UTF-8 (byte offset {exc.start})") from None
-    text = text.removeprefix("\ufeff")
-    if text.lstrip()[:1] in ("{", "["):
-        try:
-            return _json_data(text)
-        except json.JSONDecodeError:
-            pass  # YAML flow style (``{name: x, ...}``) is not JSON
-    return _yaml_data(text)
-
-
 def parse_mission_payload(
     payload: bytes | bytearray, *, max_bytes: int = MAX_MISSION_BYTES
 ) -> Mission:
-    """A mission from an uploaded payload (YAML or JSON, UTF-8).
+    """A mission from an uploaded payload (YAML or JSON, UTF-8): the restricted
+    reader (:mod:`mission.document`), then the model.
 
     Raises:
         MissionRejected: every problem found, each with its path (``<document>``
             for size, encoding and YAML problems, which stop the reading).
     """
-    return validate_mission(_document(payload, max_bytes))
-
-
-def read_mission_document(payload: bytes | bytearray, *, max_bytes: int = MAX_MISSION_BYTES) -> Any:
-    """The document of an upload exactly as :func:`parse_mission_payload` reads it
-    (plain dicts, lists and scalars; duplicate keys, aliases, tags and a second
-    document refused, nothing expanded), before the mission's own checks. For a
-    client that must change a key and re-send: never re-read YAML loosely.
-
-    Raises:
-        MissionRejected: at ``<document>`` for size, encoding and syntax problems.
-    """
-    return _document(payload, max_bytes)
+    return validate_mission(read_mission_document(payload, max_bytes=max_bytes))
 
 
 def parse_mission(text: str) -> Mission:
@@ -954,11 +465,8 @@ def mission_schema() -> dict[str, Any]:
 
 
 __all__ = [
-    "COST_PROFILES",
-    "END_ACTIONS",
     "FRAMES",
     "MAX_MISSION_BYTES",
-    "PLANNERS",
     "FieldError",
     "Geofence",
     "Mission",

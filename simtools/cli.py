@@ -16,6 +16,7 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
+from companion.core.choices import PLANNER_KINDS
 from companion.perception.cli import WEIGHTS_DIR
 
 
@@ -60,9 +61,7 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     plan.add_argument("--world", type=Path, required=True)
     plan.add_argument("--start", type=_point, required=True, metavar="NORTH,EAST")
     plan.add_argument("--goal", type=_point, required=True, metavar="NORTH,EAST")
-    plan.add_argument(
-        "--planner", choices=["dwa", "semantic-dwa", "hierarchical"], default="hierarchical"
-    )
+    plan.add_argument("--planner", choices=PLANNER_KINDS, default="hierarchical")
     plan.add_argument("--cost-profile", default="default")
     plan.add_argument("--out", type=Path, required=True)
     plan.add_argument("--max-time-s", type=float, default=400.0)
@@ -223,8 +222,8 @@ def _add_eval_commands(group: Any) -> None:
     flights.add_argument(
         "--planners",
         nargs="+",
-        default=["dwa", "semantic-dwa", "hierarchical"],
-        choices=["dwa", "semantic-dwa", "hierarchical"],
+        default=list(PLANNER_KINDS),
+        choices=PLANNER_KINDS,
     )
     flights.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1")
     flights.add_argument("--segmentation", choices=["learned", "oracle"], default="learned")

@@ -448,8 +448,8 @@ async def operate_mission(
     from companion.errors import CompanionError
     from companion.mqtt.bridge import client_options
     from companion.mqtt.messages import Topics
+    from companion.mqtt.operator import request
     from mission.model import parse_mission_payload
-    from mission.operator import request
 
     topics = Topics(vehicle_id)
     mission = parse_mission_payload(payload)

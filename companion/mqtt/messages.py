@@ -179,7 +179,9 @@ class CommandAck:
 class Event:
     """``events`` (QoS 1): a mission transition (``kind`` = ``transition``) or a
     failsafe, warning or notice. ``time_s``: wall-clock UNIX seconds;
-    ``vehicle_time_s``: the flight log's stamp."""
+    ``vehicle_time_s``: the flight log's stamp. ``data``: a transition's
+    ``from_state``, ``to_state`` and ``reason``; ``mission_end`` (``not_started`` /
+    ``not_flown``) on the event of a started mission that was never flown."""
 
     kind: str
     severity: str

@@ -127,6 +127,7 @@ def event_forwarder(bridge: MqttBridge, control: MissionControl) -> Any:
                 mission_id,
                 time.time(),
                 vehicle_time_s,
+                dict(payload.get("data") or {}),
             )
             bridge.publish(bridge.topics.events, encode(event), QOS_RELIABLE)
 
@@ -160,7 +161,9 @@ async def serve(
     forward = event_forwarder(bridge, control)
     last: RunResult | None = None
 
-    def not_flown(mission_id: str, why: str, kind: str, severity: str) -> None:
+    def not_flown(mission_id: str, why: str, kind: str, severity: str, end: str) -> None:
+        # data.mission_end tells a watcher (`mission watch --until-end`) that this
+        # mission ends here without a transition: not_started or not_flown.
         forward(
             "/events",
             {
@@ -168,6 +171,7 @@ async def serve(
                 "kind": kind,
                 "severity": severity,
                 "message": f"mission {mission_id} {why}",
+                "data": {"mission_end": end},
             },
         )
 
@@ -185,13 +189,25 @@ async def serve(
                 control.placed()
                 # Not flyable here (a global mission without a position fix, a bad
                 # setting): reported, and the service goes back to idle.
-                not_flown(start.loaded.mission_id, f"not started: {exc}", "error", "critical")
+                not_flown(
+                    start.loaded.mission_id,
+                    f"not started: {exc}",
+                    "error",
+                    "critical",
+                    "not_started",
+                )
                 control.ended(airborne=start.takeover and vehicle.armed)
                 continue
             aborted = control.placed()
             if aborted is not None:  # an abort came while it was being placed
                 app.close()
-                not_flown(start.loaded.mission_id, f"not flown: {aborted}", "abort", "warning")
+                not_flown(
+                    start.loaded.mission_id,
+                    f"not flown: {aborted}",
+                    "abort",
+                    "warning",
+                    "not_flown",
+                )
                 control.ended(airborne=start.takeover and vehicle.armed)
                 continue
             app.listeners.append(forward)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.core.choices import SEGMENTATION_BACKENDS
 from companion.errors import ConfigError
 
 SPLITS_DIR = Path(__file__).resolve().parent.parent / "data" / "splits"
@@ -57,7 +58,7 @@ def add_parsers(sub: Any) -> dict[str, Any]:
     eseg.add_argument("--sdd", type=Path, required=True, help="SDD folder, or a sitl-mock dataset")
     eseg.add_argument("--ids", type=Path, default=None, help="ID list file (default: every image)")
     eseg.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "canh-sdd.pt")
-    eseg.add_argument("--backend", choices=["torch", "onnx"], default="torch")
+    eseg.add_argument("--backend", choices=SEGMENTATION_BACKENDS, default="torch")
     eseg.add_argument("--threads", type=int, default=2)
     eseg.add_argument("--confusion", type=Path, default=None, help="write the confusion matrix PNG")
 

@@ -17,17 +17,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.choices import SEGMENTATION_BACKENDS, SegmentationBackend
 from companion.errors import ConfigError, ModelError
 from companion.perception.data import normalise
 from companion.perception.model_info import ModelInfo
-
-Backend = Literal["torch", "onnx"]
 
 ONNX_TOLERANCE = 1e-3
 """Largest |logit| difference allowed between the torch and ONNX Runtime outputs."""
@@ -44,9 +43,14 @@ class Segmenter:
     backend "onnx" and a ``.pt`` file, the ``.onnx`` beside it is used.
     """
 
-    def __init__(self, model: Path, backend: Backend = "torch", threads: int = 2) -> None:
-        if backend not in ("torch", "onnx"):
-            raise ModelError(str(model), f"unknown backend {backend!r}; use torch or onnx")
+    def __init__(
+        self, model: Path, backend: SegmentationBackend = "torch", threads: int = 2
+    ) -> None:
+        if backend not in SEGMENTATION_BACKENDS:
+            raise ModelError(
+                str(model),
+                f"unknown backend {backend!r}; use {' or '.join(SEGMENTATION_BACKENDS)}",
+            )
         if threads < 1:
             raise ConfigError("threads", f"must be at least 1, got {threads}")
         self.backend = backend

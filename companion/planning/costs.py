@@ -26,10 +26,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import assert_never
 
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.choices import COST_PROFILES, CostProfileName
 from companion.core.reliability import DEFAULT_UNRELIABLE, SITES
 from companion.core.taxonomy import INDEX, NAMES, NUM_CLASSES
 from companion.errors import ConfigError
@@ -129,26 +131,38 @@ class CostProfile:
         return np.asarray(self.costs[np.clip(labels, 0, NUM_CLASSES - 1)], dtype=np.float64)
 
 
-PROFILES: dict[str, CostProfile] = {
-    "default": CostProfile.from_names("default", DEFAULT_COSTS),
-    "baxall": CostProfile.from_names(
-        "baxall",
-        {**DEFAULT_COSTS, "paved-area": 0.9, "car": 1.0},
-        unreliable_classes=SITES["baxall"].unreliable_classes,
-    ),
-    "singapore": CostProfile.from_names(
-        "singapore",
-        {**DEFAULT_COSTS, "roof": 0.9},
-        shadow=("roof",),
-        shadow_radius_m=SITES["singapore"].gps_shadow_radius_m,
-        unreliable_classes=SITES["singapore"].unreliable_classes,
-    ),
-    "paper-literal": CostProfile(
-        "paper-literal",
-        np.arange(NUM_CLASSES) / (NUM_CLASSES - 1),
-        unreliable_classes=DEFAULT_UNRELIABLE,
-    ),
-}
+def _profile(name: CostProfileName) -> CostProfile:
+    """The table of one named profile (every name of :data:`COST_PROFILES` has one:
+    mypy checks the match is exhaustive)."""
+    match name:
+        case "default":
+            return CostProfile.from_names(name, DEFAULT_COSTS)
+        case "baxall":
+            return CostProfile.from_names(
+                name,
+                {**DEFAULT_COSTS, "paved-area": 0.9, "car": 1.0},
+                unreliable_classes=SITES["baxall"].unreliable_classes,
+            )
+        case "singapore":
+            return CostProfile.from_names(
+                name,
+                {**DEFAULT_COSTS, "roof": 0.9},
+                shadow=("roof",),
+                shadow_radius_m=SITES["singapore"].gps_shadow_radius_m,
+                unreliable_classes=SITES["singapore"].unreliable_classes,
+            )
+        case "paper-literal":
+            return CostProfile(
+                name,
+                np.arange(NUM_CLASSES) / (NUM_CLASSES - 1),
+                unreliable_classes=DEFAULT_UNRELIABLE,
+            )
+        case _:
+            assert_never(name)
+
+
+PROFILES: Mapping[str, CostProfile] = {name: _profile(name) for name in COST_PROFILES}
+"""Every named profile, in the order of :data:`companion.core.choices.COST_PROFILES`."""
 
 
 def get_profile(name: str) -> CostProfile:

@@ -89,6 +89,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.choices import PLANNER_KINDS as KINDS
 from companion.errors import ConfigError
 from companion.planning.costmap import (
     PlanningMap,
@@ -107,8 +108,6 @@ from companion.planning.global_planner import (
     plan_path,
     should_replan,
 )
-
-KINDS = ("dwa", "semantic-dwa", "hierarchical")
 
 
 @dataclass(frozen=True)

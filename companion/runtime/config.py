@@ -14,12 +14,22 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 from urllib.parse import urlsplit
 
 import yaml
 
 from companion.core.camera_model import CameraModel
+from companion.core.choices import (
+    GATE_KINDS,
+    LINK_LOST_ACTIONS,
+    LOW_BATTERY_ACTIONS,
+    SEGMENTATION_BACKENDS,
+    GateKind,
+    LinkLostAction,
+    LowBatteryAction,
+    SegmentationBackend,
+)
 from companion.errors import ConfigError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "data" / "weights"
@@ -31,11 +41,6 @@ def _positive(owner: object, *names: str) -> None:
         value = getattr(owner, name)
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
             raise ConfigError(f"{prefix}.{name}", f"must be a finite number > 0, got {value!r}")
-
-
-# What the runner can really command (companion/runtime/mission_runner.py).
-LINK_LOST_ACTIONS = ("hold", "rtl", "land")
-LOW_BATTERY_ACTIONS = ("rtl", "land")
 
 
 @dataclass(frozen=True)
@@ -67,8 +72,8 @@ class FailsafeConfig:
     link_wait_s: float = 30.0
     low_battery_pct: float = 20.0
     no_admissible_hold_s: float = 5.0
-    link_lost_action: str = "hold"
-    low_battery_action: str = "rtl"
+    link_lost_action: LinkLostAction = "hold"
+    low_battery_action: LowBatteryAction = "rtl"
 
     def __post_init__(self) -> None:
         _positive(
@@ -219,9 +224,9 @@ class AppConfig:
     setpoint_rate_hz: float = 20.0
     planner_rate_hz: float = 10.0
     segmentation_weights: Path = WEIGHTS_DIR / "canh-sdd.onnx"
-    segmentation_backend: Literal["onnx", "torch"] = "onnx"
+    segmentation_backend: SegmentationBackend = "onnx"
     segmentation_threads: int = 2
-    gate: Literal["learned", "always"] = "learned"
+    gate: GateKind = "learned"
     gate_weights: Path = WEIGHTS_DIR / "gate.json"
     map_resolution_m: float = 1.0
     map_margin_m: float = 15.0
@@ -244,10 +249,12 @@ class AppConfig:
         )
         if self.map_margin_m < 0:
             raise ConfigError("app.map_margin_m", "must be >= 0")
-        if self.segmentation_backend not in ("onnx", "torch"):
-            raise ConfigError("app.segmentation_backend", "must be onnx or torch")
-        if self.gate not in ("learned", "always"):
-            raise ConfigError("app.gate", "must be learned or always")
+        if self.segmentation_backend not in SEGMENTATION_BACKENDS:
+            raise ConfigError(
+                "app.segmentation_backend", f"one of {', '.join(SEGMENTATION_BACKENDS)}"
+            )
+        if self.gate not in GATE_KINDS:
+            raise ConfigError("app.gate", f"one of {', '.join(GATE_KINDS)}")
         if self.segmentation_threads < 1:
             raise ConfigError("app.segmentation_threads", "must be >= 1")
         if self.setpoint_rate_hz < 5.0:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from companion.core.choices import PLANNER_KINDS
 from companion.runtime.config import WEIGHTS_DIR
 from simtools.evaluation.lockstep import REACHED_TRUE_MARGIN_M, FlightSetup, GatePolicy, Models
 from simtools.evaluation.metrics import pareto_front
@@ -44,7 +45,7 @@ class FlightsOptions:
     worlds: tuple[str, ...] = ("baxall", "singapore")
     random: int = 0
     random_size_m: float = 80.0
-    planners: tuple[str, ...] = ("dwa", "semantic-dwa", "hierarchical")
+    planners: tuple[str, ...] = PLANNER_KINDS
     seeds: int = 1
     segmentation: str = "learned"
     gate: GatePolicy = field(default_factory=GatePolicy)
@@ -126,7 +127,7 @@ PRIOR_SITE = (
 )
 PRIOR_NONE = "none: the map only from the keyframes the camera segmented in this flight"
 DEFAULT_WORLDS = ("baxall", "singapore")
-PLANNERS = ("dwa", "semantic-dwa", "hierarchical")
+PLANNERS = PLANNER_KINDS  # every planner kind, compared side by side
 
 
 def _fmt(x: float, digits: int = 2) -> str:

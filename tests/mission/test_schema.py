@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.core.choices import COST_PROFILES
 from companion.core.sitemap import load_world
 from companion.planning.costs import PROFILES
 from companion.planning.critics import CriticWeights
@@ -17,7 +18,6 @@ from companion.runtime.config import FailsafeConfig
 from mission.cli import main as mission_main
 from mission.cli import schema_text
 from mission.model import (
-    COST_PROFILES,
     Mission,
     MissionFailsafe,
     PlannerWeights,
@@ -58,7 +58,7 @@ def test_the_schema_gives_units_enums_and_both_point_forms() -> None:
 
 
 def test_the_model_names_what_the_companion_defines() -> None:
-    assert tuple(PROFILES) == COST_PROFILES
+    assert tuple(PROFILES) == COST_PROFILES  # every profile name has its table
     failsafe_fields = {f.name for f in dataclasses.fields(FailsafeConfig)}
     assert set(MissionFailsafe.model_fields) <= failsafe_fields
     critic_fields = {f.name for f in dataclasses.fields(CriticWeights)}

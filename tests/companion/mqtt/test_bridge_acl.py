@@ -14,9 +14,9 @@ import pytest
 from companion.mqtt.bridge import MqttBridge
 from companion.mqtt.control import MissionControl
 from companion.mqtt.messages import Topics
+from companion.mqtt.operator import request
 from companion.mqtt.service import status_of
 from companion.runtime.config import MqttConfig
-from mission.operator import request
 from simtools.broker import Mosquitto
 from tests.companion.mqtt.test_bridge import mission_yaml
 from tests.simtools.test_broker import client

@@ -1,5 +1,6 @@
-"""``mission upload|pause|status|watch`` (mission/operator.py) as subprocesses against a
-real mosquitto and the companion's bridge (mission control with a stand-in flight)."""
+"""``mission upload|pause|status|watch`` (companion/mqtt/operator.py, watch.py) as
+subprocesses against a real mosquitto and the companion's bridge (mission control
+with a stand-in flight)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ async def mission_cli(*args: str, timeout_s: float = 30.0) -> tuple[int, str, st
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "mission",
+        "companion.mqtt.operator_cli",  # the `mission` console command
         *args,
         stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE,

@@ -1,4 +1,4 @@
-"""The operator's side of missions over MQTT: ``mission upload|start|...|status|watch``.
+"""The operator's side of missions over MQTT: ``mission upload|start|...|status``.
 
 Every request goes out with an MQTT5 ResponseTopic ``companion/<id>/reply/<uuid>``
 and CorrelationData, and the answer is the message on that topic with the same
@@ -8,6 +8,11 @@ sent), 3 no answer within ``--timeout-s`` (or the broker unreachable).
 
 Credentials: ``--username``; the password from ``COMPANION_MQTT_PASSWORD`` or
 ``--password-file`` (never on the command line); ``--ca FILE`` for mqtts://.
+
+``mission watch`` is :mod:`companion.mqtt.watch`; the ``mission`` command itself
+(these, ``watch``, ``validate`` and ``schema``) is :mod:`companion.mqtt.operator_cli`.
+aiomqtt and paho are imported when a command runs, so that ``mission validate``
+starts without them.
 """
 
 from __future__ import annotations
@@ -23,9 +28,12 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+from companion.mqtt.messages import COMMANDS, Topics
+from mission.document import read_mission_document
+from mission.model import MissionRejected, parse_mission_payload
+
 EXIT_OK, EXIT_REFUSED, EXIT_INVALID, EXIT_TIMEOUT = 0, 1, 2, 3
 DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
-COMMAND_NAMES = ("start", "abort", "pause", "resume", "rtl", "land")
 
 
 def _password(args: argparse.Namespace) -> str | None:
@@ -35,7 +43,8 @@ def _password(args: argparse.Namespace) -> str | None:
 
 
 @asynccontextmanager
-async def _client(args: argparse.Namespace) -> AsyncIterator[Any]:
+async def connect(args: argparse.Namespace) -> AsyncIterator[Any]:
+    """An aiomqtt client for the connection options of ``args`` (MQTT v5)."""
     import aiomqtt
 
     from companion.mqtt.bridge import client_options
@@ -61,8 +70,6 @@ async def request(client: Any, topic: str, body: bytes, timeout_s: float) -> dic
     from paho.mqtt.packettypes import PacketTypes
     from paho.mqtt.properties import Properties
 
-    from companion.mqtt.messages import Topics
-
     vehicle_id = topic.split("/")[1]
     token = uuid.uuid4().hex
     reply = Topics(vehicle_id).reply(token)
@@ -86,9 +93,6 @@ def _print(answer: dict[str, Any]) -> None:
 
 
 async def _upload(args: argparse.Namespace) -> int:
-    from companion.mqtt.messages import Topics
-    from mission.model import MissionRejected, parse_mission_payload, read_mission_document
-
     try:
         payload = await asyncio.to_thread(Path(args.file).read_bytes)
     except OSError as exc:
@@ -113,82 +117,46 @@ async def _upload(args: argparse.Namespace) -> int:
         print(f"mission: {args.file}: INVALID: not sendable as JSON: {exc}", file=sys.stderr)
         return EXIT_INVALID
     topics = Topics(args.vehicle)
-    async with _client(args) as client:
-        ack = await request(client, topics.upload, payload, args.timeout_s)
+    async with connect(args) as mqtt:
+        ack = await request(mqtt, topics.upload, payload, args.timeout_s)
         _print(ack)
         if not ack.get("accepted"):
             return EXIT_REFUSED
         if not args.start:
             return EXIT_OK
         body = json.dumps({"command": "start", "mission_id": str(mission.mission_id)}).encode()
-        started = await request(client, topics.command, body, args.timeout_s)
+        started = await request(mqtt, topics.command, body, args.timeout_s)
         _print(started)
         return EXIT_OK if started.get("accepted") else EXIT_REFUSED
 
 
 async def _command(args: argparse.Namespace) -> int:
-    from companion.mqtt.messages import Topics
-
     body: dict[str, Any] = {"command": args.command, "id": uuid.uuid4().hex[:8]}
     if args.mission_id is not None:
         body["mission_id"] = args.mission_id
-    async with _client(args) as client:
+    async with connect(args) as mqtt:
         ack = await request(
-            client, Topics(args.vehicle).command, json.dumps(body).encode(), args.timeout_s
+            mqtt, Topics(args.vehicle).command, json.dumps(body).encode(), args.timeout_s
         )
     _print(ack)
     return EXIT_OK if ack.get("accepted") else EXIT_REFUSED
 
 
 async def _status(args: argparse.Namespace) -> int:
-    from companion.mqtt.messages import Topics
-
     topic = Topics(args.vehicle).status
-    async with _client(args) as client:
-        await client.subscribe(topic, qos=1)
+    async with connect(args) as mqtt:
+        await mqtt.subscribe(topic, qos=1)
         async with asyncio.timeout(args.timeout_s):
-            async for message in client.messages:
+            async for message in mqtt.messages:
                 if str(message.topic) == topic:
                     _print(json.loads(message.payload))
                     return EXIT_OK
     return EXIT_TIMEOUT
 
 
-def _line(t: dict[str, Any]) -> str:
-    def f(value: Any, fmt: str = ".1f") -> str:
-        return "-" if value is None else format(value, fmt)
+def run_handler(handler: Any) -> Any:
+    """``handler(args)`` run to its exit code; a timeout or a broker error is exit 3."""
 
-    progress = t.get("progress") or {}
-    down = t.get("down_m")
-    return (
-        f"{t.get('mission_state')} {t.get('mission_id') or '-'} "
-        f"ned=({f(t.get('north_m'))}, {f(t.get('east_m'))}) "
-        f"alt_m={f(None if down is None else -down)} yaw_deg={f(t.get('yaw_deg'), '.0f')} "
-        f"mode={t.get('flight_mode')} armed={t.get('armed')} "
-        f"battery_pct={f(t.get('battery_pct'), '.0f')} link={t.get('link')} "
-        f"goal_m={f(progress.get('distance_to_goal_m'))} "
-        f"targets={progress.get('targets_done')}/{progress.get('targets_total')} "
-        f"keyframes_per_s={f(t.get('keyframe_rate_per_s'))} "
-        f"cost={f(t.get('cost_under_vehicle'), '.2f')}"
-    )
-
-
-async def _watch(args: argparse.Namespace) -> int:
-    from companion.mqtt.messages import Topics
-
-    topic = Topics(args.vehicle).telemetry
-    seen = 0
-    async with _client(args) as client:
-        await client.subscribe(topic, qos=0)
-        async for message in client.messages:
-            print(_line(json.loads(message.payload)), flush=True)
-            seen += 1
-            if args.count is not None and seen >= args.count:
-                break
-    return EXIT_OK
-
-
-def _run(handler: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
         import aiomqtt
 
@@ -210,7 +178,8 @@ def _run(handler: Any) -> Any:
     return run
 
 
-def _connection(parser: argparse.ArgumentParser) -> None:
+def add_connection_options(parser: argparse.ArgumentParser) -> None:
+    """The broker, vehicle, credentials and --timeout-s options of every command."""
     parser.add_argument("--vehicle", required=True, help="the vehicle id (companion/<id>/...)")
     parser.add_argument(
         "--broker",
@@ -230,25 +199,32 @@ def _connection(parser: argparse.ArgumentParser) -> None:
 
 
 def add_operator_commands(sub: Any) -> None:
-    """Register ``upload``, the commands, ``status`` and ``watch``; each sets ``handler``."""
+    """Register ``upload``, the commands and ``status``; each sets ``handler``."""
     upload = sub.add_parser("upload", help="validate, upload over MQTT and wait for the ack")
     upload.add_argument("file", type=Path)
     upload.add_argument("--start", action="store_true", help="then start it")
     upload.add_argument("--replace", action="store_true", help="replace a flying mission")
-    _connection(upload)
-    upload.set_defaults(handler=_run(_upload))
-    for name in COMMAND_NAMES:
+    add_connection_options(upload)
+    upload.set_defaults(handler=run_handler(_upload))
+    for name in COMMANDS:
         command = sub.add_parser(name, help=f"send {name} and wait for its ack")
         command.add_argument("--mission-id", default=None, help="checked by the vehicle")
-        _connection(command)
-        command.set_defaults(handler=_run(_command), command=name)
+        add_connection_options(command)
+        command.set_defaults(handler=run_handler(_command), command=name)
     status = sub.add_parser("status", help="print the vehicle's retained status")
-    _connection(status)
-    status.set_defaults(handler=_run(_status))
-    watch = sub.add_parser("watch", help="one line per telemetry message")
-    watch.add_argument("--count", type=int, default=None, help="stop after N messages")
-    _connection(watch)
-    watch.set_defaults(handler=_run(_watch))
+    add_connection_options(status)
+    status.set_defaults(handler=run_handler(_status))
 
 
-__all__ = ["add_operator_commands"]
+__all__ = [
+    "DEFAULT_BROKER",
+    "EXIT_INVALID",
+    "EXIT_OK",
+    "EXIT_REFUSED",
+    "EXIT_TIMEOUT",
+    "add_connection_options",
+    "add_operator_commands",
+    "connect",
+    "request",
+    "run_handler",
+]
