@@ -3,8 +3,10 @@
 One mission may be *loaded* (accepted, waiting for ``start``) and one *flying*
 (an :class:`~companion.runtime.app.Application` serving it). Rules:
 
-* an upload is validated in a worker thread before anything changes; a refused
-  one changes nothing;
+* an upload is validated in a worker thread before anything changes: the
+  document, and then the mission against this vehicle's settings
+  (:func:`check_mission`: every rule the start would refuse it by); a refused one
+  changes nothing;
 * the same mission id and digest as the loaded or flying mission is a
   duplicate: acknowledged ``duplicate: true``, nothing changes;
 * while a mission flies, an upload without ``replace: true`` is refused (path
@@ -27,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
+from companion.errors import ConfigError
 from companion.mqtt.messages import (
     CommandAck,
     CommandRequest,
@@ -34,6 +37,8 @@ from companion.mqtt.messages import (
     MissionAck,
     Progress,
 )
+from companion.runtime.config import AppConfig
+from mission.errors import FieldError
 from mission.model import Mission, MissionRejected, mission_digest, parse_mission_payload
 
 log = logging.getLogger(__name__)
@@ -87,10 +92,40 @@ class Start:
     takeover: bool
 
 
-class MissionControl:
-    """The loaded and the flying mission; the missions task takes :meth:`next_start`."""
+def check_mission(mission: Mission, config: AppConfig) -> None:
+    """Refuse ``mission`` now for what would refuse it at its start on a vehicle with
+    ``config``: its failsafe settings over the vehicle's (a ``camera_end_after_s`` not
+    longer than the vehicle's ``camera_zero_after_s``; a ``low_battery_pct`` no start
+    could clear).
 
-    def __init__(self) -> None:
+    Not checked here, because the upload cannot know them: where a global-frame
+    mission's points fall about the EKF origin (within 20 km, when it is placed),
+    and the battery's charge at the start.
+
+    Raises:
+        MissionRejected: each error at the document's path (``failsafe.<name>``).
+    """
+    try:
+        config.failsafe.with_overrides(mission.failsafe.overrides())
+    except ConfigError as exc:
+        raise MissionRejected((FieldError(exc.field, exc.reason),)) from None
+
+
+def _validated(payload: bytes, config: AppConfig) -> Mission:
+    mission = parse_mission_payload(payload)
+    check_mission(mission, config)
+    return mission
+
+
+class MissionControl:
+    """The loaded and the flying mission; the missions task takes :meth:`next_start`.
+
+    ``config``: the settings the missions will fly with (uploads are checked against
+    them); None: the defaults.
+    """
+
+    def __init__(self, config: AppConfig | None = None) -> None:
+        self.config = config if config is not None else AppConfig()
         self.loaded: Loaded | None = None
         self.flying: Loaded | None = None
         self.flight: FlightHandle | None = None
@@ -134,7 +169,7 @@ class MissionControl:
     async def upload(self, payload: bytes) -> MissionAck:
         """Validate (in a thread) and load, replace or refuse; never raises for bad input."""
         try:
-            mission = await asyncio.to_thread(parse_mission_payload, payload)
+            mission = await asyncio.to_thread(_validated, payload, self.config)
         except MissionRejected as exc:
             errors = tuple(FieldErrorInfo(str(e.path), str(e.reason)) for e in exc.errors)
             return MissionAck(False, None, None, errors)
@@ -264,4 +299,4 @@ class MissionControl:
         self._changed()
 
 
-__all__ = ["FlightHandle", "Loaded", "MissionControl", "Start"]
+__all__ = ["FlightHandle", "Loaded", "MissionControl", "Start", "check_mission"]

@@ -155,7 +155,7 @@ async def serve(
     """
     cfg = options.config.mqtt
     assert cfg.vehicle_id is not None
-    control = MissionControl()
+    control = MissionControl(options.config)
     bridge = MqttBridge(cfg, control, lambda: status_of(control, cfg.vehicle_id or ""))
     control.listeners.append(bridge.publish_status)
     forward = event_forwarder(bridge, control)

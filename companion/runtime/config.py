@@ -43,6 +43,11 @@ def _positive(owner: object, *names: str) -> None:
             raise ConfigError(f"{prefix}.{name}", f"must be a finite number > 0, got {value!r}")
 
 
+START_BATTERY_MARGIN_PCT = 5.0
+"""A mission starts only with the battery more than this above ``low_battery_pct``
+(the runner's preflight): a level within this of 100 % would refuse every start."""
+
+
 @dataclass(frozen=True)
 class FailsafeConfig:
     """What the companion does when something stops; every time in seconds.
@@ -89,16 +94,31 @@ class FailsafeConfig:
             raise ConfigError("failsafe.hold_after_s", "must be longer than command_ttl_s")
         if self.camera_end_after_s <= self.camera_zero_after_s:
             raise ConfigError(
-                "failsafe.camera_end_after_s", "must be longer than camera_zero_after_s"
+                "failsafe.camera_end_after_s",
+                f"must be longer than camera_zero_after_s ({self.camera_zero_after_s:g} s)",
             )
-        if not 0.0 <= self.low_battery_pct < 100.0:
-            raise ConfigError("failsafe.low_battery_pct", "must be in [0, 100)")
+        if not 0.0 <= self.low_battery_pct < 100.0 - START_BATTERY_MARGIN_PCT:
+            raise ConfigError(
+                "failsafe.low_battery_pct",
+                f"must be in [0, {100.0 - START_BATTERY_MARGIN_PCT:g}): a mission starts only "
+                f"with the battery more than {START_BATTERY_MARGIN_PCT:g} % above it",
+            )
         if self.link_lost_action not in LINK_LOST_ACTIONS:
             raise ConfigError("failsafe.link_lost_action", f"one of {', '.join(LINK_LOST_ACTIONS)}")
         if self.low_battery_action not in LOW_BATTERY_ACTIONS:
             raise ConfigError(
                 "failsafe.low_battery_action", f"one of {', '.join(LOW_BATTERY_ACTIONS)}"
             )
+
+    def with_overrides(self, overrides: Mapping[str, float | str]) -> FailsafeConfig:
+        """These settings with a mission's over them (``MissionFailsafe.overrides()``:
+        field name -> value). ConfigError names the field (``failsafe.<name>``, the
+        mission document's own path) when the two together break a rule above, e.g.
+        a mission's ``camera_end_after_s`` not longer than this ``camera_zero_after_s``."""
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ConfigError(f"failsafe.{unknown[0]}", "unknown key")
+        return dataclasses.replace(self, **overrides)  # type: ignore[arg-type]
 
 
 _CAMERA = CameraModel()  # the one default camera (the mock renders the same one)
