@@ -335,3 +335,85 @@ async def test_pause_resume_and_a_replacement_in_the_air_through_the_operator_cl
     with result.truth_log.open(newline="") as f:
         end = list(csv.DictReader(f))[-1]
     assert math.hypot(float(end["true_north_m"]) - 55.0, float(end["true_east_m"]) - 10.0) < 5.0
+
+
+async def test_mission_watch_until_end_follows_a_flown_mission_and_then_an_aborted_one(
+    tmp_path: Path,
+) -> None:
+    """Two missions in one service run, each followed by its own ``mission watch
+    --until-end``: A is flown to done (exit 0), B takes over in the air and is
+    aborted in transit (exit 4). Before them an upload whose failsafe setting the
+    vehicle's settings refuse is refused at once (not at its start)."""
+    from tests.companion.mqtt.test_operator_cli import last_json, mission_cli
+    from tests.companion.mqtt.test_watch import watching
+
+    first, second, refused = tmp_path / "a.yaml", tmp_path / "b.yaml", tmp_path / "c.yaml"
+    first.write_bytes(crossing_yaml("watch-a"))
+    second.write_bytes(crossing_yaml("watch-b", "[55, 10]"))
+    # fast_config's camera_zero_after_s is the default 1 s: 0.5 s cannot be longer.
+    refused.write_bytes(crossing_yaml("watch-c") + b"failsafe: {camera_end_after_s: 0.5}\n")
+    got: dict[str, Any] = {}
+
+    async def follow(broker: Mosquitto, mission: Path, then: Any = None) -> tuple[int, list[str]]:
+        conn = ("--broker", broker.url, "--vehicle", VEHICLE, "--timeout-s", "10")
+        async with watching(broker, "--until-end", vehicle_id=VEHICLE) as watcher:
+            await watcher.wait_for(lambda line: True, timeout_s=30.0)  # subscribed
+            rc, out, err = await mission_cli("upload", str(mission), "--start", *conn)
+            assert rc == 0, (out, err)
+            if then is not None:
+                await then(conn)
+            async with asyncio.timeout(240.0):
+                code = await watcher.proc.wait()
+            await asyncio.sleep(0.1)
+            return code, list(watcher.lines)
+
+    async def operator(handles: FlightHandles, broker: Mosquitto, rec: Recorder) -> None:
+        conn = ("--broker", broker.url, "--vehicle", VEHICLE, "--timeout-s", "10")
+        await rec.wait_for("telemetry", timeout_s=90.0)
+        got["refused"] = await mission_cli("upload", str(refused), *conn)
+        got["a"] = await follow(broker, first)
+
+        async def abort_in_transit(conn: tuple[str, ...]) -> None:
+            await rec.wait_for(
+                "telemetry",
+                lambda s: (
+                    s.payload["mission_id"] == "watch-b" and s.payload["mission_state"] == "transit"
+                ),
+                timeout_s=120.0,
+            )
+            await asyncio.sleep(2.0)
+            got["abort"] = await mission_cli("abort", "--mission-id", "watch-b", *conn)
+
+        got["b"] = await follow(broker, second, abort_in_transit)
+
+    await fly_service(tmp_path, operator)
+
+    rc, out, _ = got["refused"]
+    assert rc == 1
+    errors = last_json(out)["errors"]
+    assert isinstance(errors, list)
+    assert [e["path"] for e in errors] == ["failsafe.camera_end_after_s"]
+
+    def transitions(lines: list[str], mission_id: str) -> list[str]:
+        prefix = f"event info transition {mission_id}: "
+        return [line.removeprefix(prefix) for line in lines if line.startswith(prefix)]
+
+    code, lines = got["a"]
+    assert code == 0, lines
+    to_states = [t.split(": ")[0].split(" -> ")[1] for t in transitions(lines, "watch-a")]
+    assert to_states == ["arm", "takeoff", "offboard", "transit", "end_action", "done"], lines
+    assert all(": " in t for t in transitions(lines, "watch-a"))  # each with its reason
+    first_event = next(i for i, line in enumerate(lines) if line.startswith("event "))
+    last_event = max(i for i, line in enumerate(lines) if line.startswith("event "))
+    between = lines[first_event:last_event]
+    assert any(line.startswith("transit watch-a ned=(") for line in between)
+    assert lines[-1] == "mission watch-a ended: exit 0"
+
+    assert got["abort"][0] == 0, got["abort"]
+    code, lines = got["b"]
+    assert code == 4, lines
+    b_states = [t.split(": ")[0] for t in transitions(lines, "watch-b")]
+    assert b_states[0] == "preflight -> offboard"  # taken over in the air: no arm
+    assert b_states[-1].endswith("-> aborted"), lines
+    assert "abort" in transitions(lines, "watch-b")[-1]
+    assert lines[-1] == "mission watch-b ended: exit 4"

@@ -70,10 +70,14 @@ class Watcher:
 
 
 @contextlib.asynccontextmanager
-async def watching(broker: Mosquitto, *extra: str) -> AsyncIterator[Watcher]:
+async def watching(
+    broker: Mosquitto, *extra: str, vehicle_id: str = VEHICLE
+) -> AsyncIterator[Watcher]:
+    """``mission watch --vehicle vehicle_id ...extra`` running; killed at the end if
+    it has not exited."""
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "companion.mqtt.operator_cli", "watch",
-        "--vehicle", VEHICLE, "--broker", broker.url, *extra,
+        "--vehicle", vehicle_id, "--broker", broker.url, *extra,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
     )  # fmt: skip
     watcher = Watcher(proc)
