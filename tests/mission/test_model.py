@@ -1,6 +1,7 @@
 from pathlib import Path
 
 import pytest
+import yaml
 
 from mission import Mission, MissionError, load_mission, parse_mission
 from mission.cli import main as mission_main
@@ -8,12 +9,38 @@ from mission.cli import main as mission_main
 EXAMPLES = Path(__file__).resolve().parents[2] / "mission" / "examples"
 
 
-def test_examples_are_valid():
+def _pair(point, frame):
+    """A point as YAML wrote it ([a, b] or a mapping), as two floats."""
+    keys = ("lat_deg", "lon_deg") if frame == "global" else ("north_m", "east_m")
+    values = point if isinstance(point, list) else [point[k] for k in keys]
+    return tuple(float(v) for v in values)
+
+
+def _flown(mission):
+    if mission.frame == "global":
+        return [(t.lat_deg, t.lon_deg) for t in mission.targets]
+    return [(t.north_m, t.east_m) for t in mission.targets]
+
+
+def test_examples_fly_their_waypoints_in_order_then_the_goal():
+    """The targets against PyYAML's own reading of each file (not the package's reader)."""
     files = sorted(EXAMPLES.glob("*.yaml"))
     assert files
     for path in files:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        frame = raw.get("frame", "local_ned")
+        written = [_pair(p, frame) for p in raw.get("waypoints", [])] + [_pair(raw["goal"], frame)]
         m = load_mission(path)
-        assert isinstance(m, Mission) and m.targets[-1] == m.goal
+        assert isinstance(m, Mission)
+        assert _flown(m) == written, path.name
+    # One example has several waypoints, so that their order is tested too.
+    assert max(len(load_mission(p).waypoints) for p in files) >= 2
+
+
+def test_targets_are_the_waypoints_then_the_goal():
+    m = parse_mission("name: x\nwaypoints: [[1, 2], {north_m: 3, east_m: 4}]\ngoal: [5, 6]\n")
+    assert _flown(m) == [(1.0, 2.0), (3.0, 4.0), (5.0, 6.0)]
+    assert _flown(parse_mission("name: x\ngoal: [5, 6]\n")) == [(5.0, 6.0)]
 
 
 def test_minimal_mission_defaults():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -163,7 +164,51 @@ def test_any_content_change_changes_the_digest(key: str, value: Any) -> None:
     base = mission_digest(parse_mission_payload(as_yaml(VALID_DOCUMENT)))
     changed = parse_mission_payload(as_yaml({**VALID_DOCUMENT, key: value}))
     assert mission_digest(changed) != base
-    assert len(base) == 64 and int(base, 16) >= 0
+
+
+# Every field set (none left to a default), and the canonical JSON of it written out
+# by hand: keys sorted at every level, no spaces, numbers as floats, points as
+# {east_m, north_m}, ``replace`` left out.
+EVERY_FIELD = b"""
+name: hand
+id: hand-1
+frame: local_ned
+altitude_m: 20
+cruise_m_s: 3
+planner: dwa
+planner_weights: {progress: 1, heading: 2, clearance: 3, speed: 4, exposure: 5,
+                  discount_per_s: 0.5}
+cost_profile: baxall
+cost_overrides: {water: 0.5}
+goal: [10, 20]
+waypoints: [[5, 0]]
+geofence: {polygon: [[-50, -50], [-50, 50], [50, 50], [50, -50]], max_altitude_m: 60}
+no_fly: [[[30, 30], [30, 40], [40, 40], [40, 30]]]
+goal_tolerance_m: 2
+end_action: hold
+failsafe: {low_battery_pct: 30, camera_end_after_s: 12, link_wait_s: 20,
+           no_admissible_hold_s: 6, low_battery_action: land, link_lost_action: rtl}
+replace: true
+"""
+EVERY_FIELD_CANONICAL = (
+    '{"altitude_m":20.0,"cost_overrides":{"water":0.5},"cost_profile":"baxall",'
+    '"cruise_m_s":3.0,"end_action":"hold","failsafe":{"camera_end_after_s":12.0,'
+    '"link_lost_action":"rtl","link_wait_s":20.0,"low_battery_action":"land",'
+    '"low_battery_pct":30.0,"no_admissible_hold_s":6.0},"frame":"local_ned",'
+    '"geofence":{"max_altitude_m":60.0,"polygon":[{"east_m":-50.0,"north_m":-50.0},'
+    '{"east_m":50.0,"north_m":-50.0},{"east_m":50.0,"north_m":50.0},'
+    '{"east_m":-50.0,"north_m":50.0}]},"goal":{"east_m":20.0,"north_m":10.0},'
+    '"goal_tolerance_m":2.0,"id":"hand-1","name":"hand","no_fly":[[{"east_m":30.0,'
+    '"north_m":30.0},{"east_m":40.0,"north_m":30.0},{"east_m":40.0,"north_m":40.0},'
+    '{"east_m":30.0,"north_m":40.0}]],"planner":"dwa","planner_weights":{"clearance":3.0,'
+    '"discount_per_s":0.5,"exposure":5.0,"heading":2.0,"progress":1.0,"speed":4.0},'
+    '"waypoints":[{"east_m":0.0,"north_m":5.0}]}'
+)
+
+
+def test_the_digest_is_the_sha256_of_the_hand_written_canonical_json() -> None:
+    expected = hashlib.sha256(EVERY_FIELD_CANONICAL.encode("ascii")).hexdigest()
+    assert mission_digest(parse_mission_payload(EVERY_FIELD)) == expected
 
 
 def test_yaml_flow_mapping_is_yaml_not_json() -> None:

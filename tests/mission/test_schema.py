@@ -68,7 +68,7 @@ def test_the_model_names_what_the_companion_defines() -> None:
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.yaml")), ids=lambda p: p.name)
 def test_every_example_is_valid(path: Path) -> None:
     m = load_mission(path)
-    assert isinstance(m, Mission) and m.targets[-1] == m.goal
+    assert isinstance(m, Mission)  # the targets' order: tests/mission/test_model.py
     assert mission_main(["validate", str(path)]) == 0
 
 
