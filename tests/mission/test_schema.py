@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.core.choices import COST_PROFILES
 from companion.core.sitemap import load_world
 from companion.planning.costs import PROFILES
 from companion.planning.critics import CriticWeights
@@ -51,6 +50,9 @@ def test_the_schema_gives_units_enums_and_both_point_forms() -> None:
     assert "metres above home" in props["altitude_m"]["description"]
     assert "m/s" in props["cruise_m_s"]["description"]
     assert props["planner"]["enum"] == ["dwa", "semantic-dwa", "hierarchical"]
+    profiles = ["default", "baxall", "singapore", "paper-literal"]
+    assert props["cost_profile"]["enum"] == profiles and list(PROFILES) == profiles
+    assert props["end_action"]["enum"] == ["land", "rtl", "hold"]
     point = schema["$defs"]["PointNE"]
     kinds = {alt["type"] for alt in point["anyOf"]}
     assert kinds == {"object", "array"}
@@ -58,7 +60,6 @@ def test_the_schema_gives_units_enums_and_both_point_forms() -> None:
 
 
 def test_the_model_names_what_the_companion_defines() -> None:
-    assert tuple(PROFILES) == COST_PROFILES  # every profile name has its table
     failsafe_fields = {f.name for f in dataclasses.fields(FailsafeConfig)}
     assert set(MissionFailsafe.model_fields) <= failsafe_fields
     critic_fields = {f.name for f in dataclasses.fields(CriticWeights)}
