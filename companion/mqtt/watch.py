@@ -4,7 +4,9 @@ Telemetry lines (``companion/<id>/telemetry``) start with the mission's phase;
 event lines (``companion/<id>/events``: transitions with their reasons,
 failsafes, warnings, notices) start with ``event``. With ``--until-end`` the
 watcher follows one mission (``--mission-id``, else the next one seen flying or
-starting) and exits when it ends, with its outcome as the exit code:
+starting) and exits when it ends (its last transition; for a watcher begun after
+its transitions, its telemetry's ``done`` / ``aborted``), with its outcome as the
+exit code:
 
 * 0: it ended ``done``;
 * 4: it ended ``aborted`` (a failsafe, an abort, a replacement), or was aborted
@@ -79,14 +81,24 @@ class Follower:
 
     ``mission_id``: the followed mission; None until one is seen flying (telemetry
     in a phase other than ``idle``) or named by a transition or a not-flown event.
+    ``saw_transition``: one of its transitions came; until then (a watcher started
+    after the mission's end) its telemetry's ``done`` / ``aborted`` ends it too.
     """
 
     mission_id: str | None = None
+    saw_transition: bool = False
 
-    def telemetry(self, t: dict[str, Any]) -> None:
-        if self.mission_id is None and t.get("mission_state") not in (None, "idle"):
-            mission_id = t.get("mission_id")
-            self.mission_id = mission_id if isinstance(mission_id, str) else None
+    def telemetry(self, t: dict[str, Any]) -> int | None:
+        """The exit code when ``t`` shows the followed mission ended and no transition
+        of it was seen (they passed before this watcher began), else None."""
+        state, mission_id = t.get("mission_state"), t.get("mission_id")
+        if not isinstance(mission_id, str):
+            return None
+        if self.mission_id is None and state not in (None, "idle"):
+            self.mission_id = mission_id
+        if mission_id != self.mission_id or self.saw_transition:
+            return None
+        return END_EXIT_CODES.get(str(state))
 
     def event(self, e: dict[str, Any]) -> int | None:
         """The exit code when ``e`` ends the followed mission, else None."""
@@ -101,6 +113,7 @@ class Follower:
         if mission_id != self.mission_id:
             return None
         if transition:
+            self.saw_transition = True
             return END_EXIT_CODES.get(str(data.get("to_state")))
         return NOT_FLOWN_EXIT_CODES.get(str(data.get("mission_end")))
 
@@ -129,18 +142,14 @@ async def _watch(args: argparse.Namespace) -> int:
             data = _object(message.payload, topic)
             if data is None:
                 continue
+            code: int | None = None
             if topic == topics.telemetry:
                 print(telemetry_line(data), flush=True)
-                follower.telemetry(data)
+                code = follower.telemetry(data)
                 seen += 1
-                if args.count is not None and seen >= args.count:
-                    break
             elif topic == topics.events:
                 print(event_line(data), flush=True)
                 code = follower.event(data)
-                if args.until_end and code is not None:
-                    print(f"mission {follower.mission_id} ended: exit {code}", flush=True)
-                    return code
             elif (
                 args.until_end
                 and follower.mission_id is not None
@@ -152,6 +161,11 @@ async def _watch(args: argparse.Namespace) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_TIMEOUT
+            if args.until_end and code is not None:
+                print(f"mission {follower.mission_id} ended: exit {code}", flush=True)
+                return code
+            if args.count is not None and seen >= args.count:
+                break
     return EXIT_OK
 
 

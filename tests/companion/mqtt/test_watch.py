@@ -207,3 +207,15 @@ def test_the_follower_takes_the_first_mission_seen_flying() -> None:
 
 def replace_id(e: dict[str, Any], mission_id: str, **data: str) -> dict[str, Any]:
     return {**e, "mission_id": mission_id, "data": {**e["data"], **data}}
+
+
+def test_a_watcher_that_began_after_the_transitions_ends_on_the_telemetry() -> None:
+    late = Follower()
+    assert late.telemetry({"mission_state": "transit", "mission_id": "m-1"}) is None
+    assert late.telemetry({"mission_state": "aborted", "mission_id": "m-1"}) == 4
+    assert Follower().telemetry({"mission_state": "done", "mission_id": "m-1"}) == 0
+    # Once a transition was seen, the end is the transition's (printed with its reason).
+    on_time = Follower()
+    arm = {"kind": "transition", "mission_id": "m-1", "data": {"to_state": "arm"}}
+    assert on_time.event(arm) is None
+    assert on_time.telemetry({"mission_state": "done", "mission_id": "m-1"}) is None
