@@ -41,7 +41,8 @@ the pydantic model here. Every error comes back as a
 
 The package: :mod:`mission.errors` (the errors), :mod:`mission.document` (the
 reader), :mod:`mission.points` (points, polygons, the fence),
-:mod:`mission.overrides` (planner weights, failsafe settings) and this module
+:mod:`mission.overrides` (planner weights, failsafe settings),
+:mod:`mission.error_paths` (pydantic's errors as document paths) and this module
 (the mission, its cross-field checks, parsing and the digest). The names a
 mission chooses from (planners, cost profiles, actions) are
 :mod:`companion.core.choices`. The package imports nothing of the companion but
@@ -76,12 +77,12 @@ from companion.core.choices import COST_PROFILES, END_ACTIONS, PLANNER_KINDS
 from companion.core.geodesy import geodetic_to_ned
 from companion.core.taxonomy import NAMES as CLASS_NAMES
 from mission.document import MAX_MISSION_BYTES, read_mission_document
+from mission.error_paths import field_errors
 from mission.errors import FieldError, MissionError, MissionRejected
 from mission.errors import reject as _reject
 from mission.overrides import MissionFailsafe, PlannerWeights
 from mission.points import (
     MODEL_CONFIG,
-    POINT_TAGS,
     Geofence,
     GeoRaw,
     Number,
@@ -346,57 +347,6 @@ def _target_order(path: str) -> tuple[int, int]:
     return (0, int(path[len("waypoints[") : -1]))
 
 
-# ------------------------------------------------------------------ errors
-
-
-# Where a tagged point union puts its tag into pydantic's location, by field.
-_TAG_AT = {"goal": 1, "waypoints": 2, "geofence": 3, "no_fly": 3}
-_PAIR_INDEX = {"north_m": 0, "east_m": 1, "lat_deg": 0, "lon_deg": 1}
-
-
-def _path(loc: tuple[int | str, ...], raw: Any) -> str:
-    """pydantic's location as ``a.b[0][1]``, written as the document wrote it: a
-    point given as ``[n, e]`` names its element by index."""
-    parts = list(loc)
-    if parts and isinstance(parts[0], str):
-        at = _TAG_AT.get(parts[0])
-        if at is not None and len(parts) > at and parts[at] in POINT_TAGS:
-            del parts[at]
-    out, node = "", raw
-    for part in parts:
-        if part == "[key]":
-            continue
-        if isinstance(part, int):
-            out += f"[{part}]"
-            node = node[part] if isinstance(node, list) and 0 <= part < len(node) else None
-        elif isinstance(node, list) and len(node) == 2 and part in _PAIR_INDEX:
-            index = _PAIR_INDEX[part]
-            out += f"[{index}]"
-            node = node[index]
-        else:
-            out += f".{part}" if out else part
-            node = node.get(part) if isinstance(node, dict) else None
-    return out or "<document>"
-
-
-def _field_errors(exc: ValidationError, raw: Any) -> list[FieldError]:
-    out: list[FieldError] = []
-    for err in exc.errors(include_url=False, include_input=False):
-        cause = (err.get("ctx") or {}).get("error")
-        if isinstance(cause, MissionRejected):
-            out.extend(cause.errors)
-            continue
-        kind = err["type"]
-        if kind == "extra_forbidden":
-            reason = "unknown key"
-        elif kind == "missing":
-            reason = "is required"
-        else:
-            reason = str(err["msg"]).removeprefix("Value error, ")
-        out.append(FieldError(_path(tuple(err["loc"]), raw), reason))
-    return out
-
-
 def validate_mission(data: Any) -> Mission:
     """A mission from parsed data (a mapping); MissionRejected lists every error."""
     if not isinstance(data, dict):
@@ -404,7 +354,7 @@ def validate_mission(data: Any) -> Mission:
     try:
         return Mission.model_validate(data)
     except ValidationError as exc:
-        raise MissionRejected(_field_errors(exc, data)) from None
+        raise MissionRejected(field_errors(exc, data)) from None
 
 
 def _kind(value: Any) -> str:
