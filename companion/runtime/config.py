@@ -14,12 +14,22 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 from urllib.parse import urlsplit
 
 import yaml
 
 from companion.core.camera_model import CameraModel
+from companion.core.choices import (
+    GATE_KINDS,
+    LINK_LOST_ACTIONS,
+    LOW_BATTERY_ACTIONS,
+    SEGMENTATION_BACKENDS,
+    GateKind,
+    LinkLostAction,
+    LowBatteryAction,
+    SegmentationBackend,
+)
 from companion.errors import ConfigError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "data" / "weights"
@@ -33,9 +43,9 @@ def _positive(owner: object, *names: str) -> None:
             raise ConfigError(f"{prefix}.{name}", f"must be a finite number > 0, got {value!r}")
 
 
-# What the runner can really command (companion/runtime/mission_runner.py).
-LINK_LOST_ACTIONS = ("hold", "rtl", "land")
-LOW_BATTERY_ACTIONS = ("rtl", "land")
+START_BATTERY_MARGIN_PCT = 5.0
+"""A mission starts only with the battery more than this above ``low_battery_pct``
+(the runner's preflight): a level within this of 100 % would refuse every start."""
 
 
 @dataclass(frozen=True)
@@ -67,8 +77,8 @@ class FailsafeConfig:
     link_wait_s: float = 30.0
     low_battery_pct: float = 20.0
     no_admissible_hold_s: float = 5.0
-    link_lost_action: str = "hold"
-    low_battery_action: str = "rtl"
+    link_lost_action: LinkLostAction = "hold"
+    low_battery_action: LowBatteryAction = "rtl"
 
     def __post_init__(self) -> None:
         _positive(
@@ -84,16 +94,31 @@ class FailsafeConfig:
             raise ConfigError("failsafe.hold_after_s", "must be longer than command_ttl_s")
         if self.camera_end_after_s <= self.camera_zero_after_s:
             raise ConfigError(
-                "failsafe.camera_end_after_s", "must be longer than camera_zero_after_s"
+                "failsafe.camera_end_after_s",
+                f"must be longer than camera_zero_after_s ({self.camera_zero_after_s:g} s)",
             )
-        if not 0.0 <= self.low_battery_pct < 100.0:
-            raise ConfigError("failsafe.low_battery_pct", "must be in [0, 100)")
+        if not 0.0 <= self.low_battery_pct < 100.0 - START_BATTERY_MARGIN_PCT:
+            raise ConfigError(
+                "failsafe.low_battery_pct",
+                f"must be in [0, {100.0 - START_BATTERY_MARGIN_PCT:g}): a mission starts only "
+                f"with the battery more than {START_BATTERY_MARGIN_PCT:g} % above it",
+            )
         if self.link_lost_action not in LINK_LOST_ACTIONS:
             raise ConfigError("failsafe.link_lost_action", f"one of {', '.join(LINK_LOST_ACTIONS)}")
         if self.low_battery_action not in LOW_BATTERY_ACTIONS:
             raise ConfigError(
                 "failsafe.low_battery_action", f"one of {', '.join(LOW_BATTERY_ACTIONS)}"
             )
+
+    def with_overrides(self, overrides: Mapping[str, float | str]) -> FailsafeConfig:
+        """These settings with a mission's over them (``MissionFailsafe.overrides()``:
+        field name -> value). ConfigError names the field (``failsafe.<name>``, the
+        mission document's own path) when the two together break a rule above, e.g.
+        a mission's ``camera_end_after_s`` not longer than this ``camera_zero_after_s``."""
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ConfigError(f"failsafe.{unknown[0]}", "unknown key")
+        return dataclasses.replace(self, **overrides)  # type: ignore[arg-type]
 
 
 _CAMERA = CameraModel()  # the one default camera (the mock renders the same one)
@@ -219,9 +244,9 @@ class AppConfig:
     setpoint_rate_hz: float = 20.0
     planner_rate_hz: float = 10.0
     segmentation_weights: Path = WEIGHTS_DIR / "canh-sdd.onnx"
-    segmentation_backend: Literal["onnx", "torch"] = "onnx"
+    segmentation_backend: SegmentationBackend = "onnx"
     segmentation_threads: int = 2
-    gate: Literal["learned", "always"] = "learned"
+    gate: GateKind = "learned"
     gate_weights: Path = WEIGHTS_DIR / "gate.json"
     map_resolution_m: float = 1.0
     map_margin_m: float = 15.0
@@ -244,10 +269,12 @@ class AppConfig:
         )
         if self.map_margin_m < 0:
             raise ConfigError("app.map_margin_m", "must be >= 0")
-        if self.segmentation_backend not in ("onnx", "torch"):
-            raise ConfigError("app.segmentation_backend", "must be onnx or torch")
-        if self.gate not in ("learned", "always"):
-            raise ConfigError("app.gate", "must be learned or always")
+        if self.segmentation_backend not in SEGMENTATION_BACKENDS:
+            raise ConfigError(
+                "app.segmentation_backend", f"one of {', '.join(SEGMENTATION_BACKENDS)}"
+            )
+        if self.gate not in GATE_KINDS:
+            raise ConfigError("app.gate", f"one of {', '.join(GATE_KINDS)}")
         if self.segmentation_threads < 1:
             raise ConfigError("app.segmentation_threads", "must be >= 1")
         if self.setpoint_rate_hz < 5.0:

@@ -17,7 +17,6 @@ from companion.runtime.config import FailsafeConfig
 from mission.cli import main as mission_main
 from mission.cli import schema_text
 from mission.model import (
-    COST_PROFILES,
     Mission,
     MissionFailsafe,
     PlannerWeights,
@@ -51,6 +50,9 @@ def test_the_schema_gives_units_enums_and_both_point_forms() -> None:
     assert "metres above home" in props["altitude_m"]["description"]
     assert "m/s" in props["cruise_m_s"]["description"]
     assert props["planner"]["enum"] == ["dwa", "semantic-dwa", "hierarchical"]
+    profiles = ["default", "baxall", "singapore", "paper-literal"]
+    assert props["cost_profile"]["enum"] == profiles and list(PROFILES) == profiles
+    assert props["end_action"]["enum"] == ["land", "rtl", "hold"]
     point = schema["$defs"]["PointNE"]
     kinds = {alt["type"] for alt in point["anyOf"]}
     assert kinds == {"object", "array"}
@@ -58,7 +60,6 @@ def test_the_schema_gives_units_enums_and_both_point_forms() -> None:
 
 
 def test_the_model_names_what_the_companion_defines() -> None:
-    assert tuple(PROFILES) == COST_PROFILES
     failsafe_fields = {f.name for f in dataclasses.fields(FailsafeConfig)}
     assert set(MissionFailsafe.model_fields) <= failsafe_fields
     critic_fields = {f.name for f in dataclasses.fields(CriticWeights)}
@@ -68,7 +69,7 @@ def test_the_model_names_what_the_companion_defines() -> None:
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.yaml")), ids=lambda p: p.name)
 def test_every_example_is_valid(path: Path) -> None:
     m = load_mission(path)
-    assert isinstance(m, Mission) and m.targets[-1] == m.goal
+    assert isinstance(m, Mission)  # the targets' order: tests/mission/test_model.py
     assert mission_main(["validate", str(path)]) == 0
 
 
