@@ -5,15 +5,15 @@ downward camera, as ``simtools.demo.run_demo`` does (``mock_process``,
 ``demo_config``, the mock's estimator ready after 2 s; without the demo's
 fault-injection relays, which would add a hop to every message), and flies a short
 mission (about 40 m at 15 m, ``end_action: hold``) with
-``companion.runtime.app.run``, twice in this process: the shipped configuration
+``companion.runtime.entry.run``, twice in this process: the shipped configuration
 (the learned keyframe gate) and the baseline ``gate: always`` (every frame
 segmented). Then reads each flight log and prints, beside the targets:
 
 * frame capture -> first setpoint computed with a map containing that
   keyframe, p50 / p95, ms. Two ways:
 
-  - ``instrumented``: exact. This process wraps ``app._perception_step``
-    (which map each keyframe produced), ``app.planner_step`` (which map each
+  - ``instrumented``: exact. This process wraps ``steps.perception_step``
+    (which map each keyframe produced), ``steps.planner_step`` (which map each
     planning cycle read; cycle k publishes command version k) and
     ``Application.setpoint_for`` (which command version each setpoint was
     computed from, at what vehicle time). Nothing of the application changes.
@@ -70,9 +70,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import companion.runtime.app as app_module
-from companion.runtime.app import Application, RunOptions, RunResult, run
+import companion.runtime.steps as steps_module
+from companion.runtime.app import Application
 from companion.runtime.config import AppConfig
+from companion.runtime.entry import RunOptions, RunResult, run
 from companion.runtime.flightlog import LogRecord, read_log
 from mission.model import Mission, parse_mission
 from simtools.demo import (
@@ -148,14 +149,14 @@ class Probe:
 
 @contextmanager
 def instrumented(probe: Probe) -> Iterator[None]:
-    """Wrap the three callables the pipeline goes through (looked up at each call by
-    app.py, so the wrappers see every call); restore them on exit."""
-    perception_step: Callable[..., Any] = app_module._perception_step
-    planner_step: Callable[..., Any] = app_module.planner_step  # type: ignore[attr-defined]
+    """Wrap the three callables the pipeline goes through (looked up at each call in
+    companion/runtime/steps.py, so the wrappers see every call); restore them on exit."""
+    perception_step: Callable[..., Any] = steps_module.perception_step
+    planner_step: Callable[..., Any] = steps_module.planner_step
     setpoint_for: Callable[..., Any] = Application.setpoint_for
 
     def timed_perception(*args: Any) -> Any:
-        # _perception_step(state, frame_bgr, pose, time_s, gate, segmenter, config)
+        # perception_step(state, frame_bgr, pose, time_s, gate, segmenter, config)
         t0 = time.monotonic()
         out = perception_step(*args)
         t1 = time.monotonic()
@@ -187,14 +188,14 @@ def instrumented(probe: Probe) -> Iterator[None]:
             probe.setpoints.append((now_s, vehicle_s, version, out[1]))
         return out
 
-    app_module._perception_step = timed_perception  # type: ignore[assignment]
-    app_module.planner_step = traced_planner  # type: ignore[attr-defined]
+    steps_module.perception_step = timed_perception  # type: ignore[assignment]
+    steps_module.planner_step = traced_planner
     Application.setpoint_for = traced_setpoint  # type: ignore[method-assign]
     try:
         yield
     finally:
-        app_module._perception_step = perception_step
-        app_module.planner_step = planner_step  # type: ignore[attr-defined]
+        steps_module.perception_step = perception_step
+        steps_module.planner_step = planner_step
         Application.setpoint_for = setpoint_for  # type: ignore[method-assign]
 
 

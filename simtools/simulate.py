@@ -1,8 +1,10 @@
 """Closed-loop offline flight: the planner against a known site map and the mock's dynamics.
 
-No camera and no sockets: the planner reads the site's true cost map, its
-(v, w) command drives :func:`sitl_mock.dynamics.step` at held altitude, and
-the flight is scored by the world's own definition of unreliable ground.
+No camera and no sockets: the planner reads the site's true cost map; the app's
+own step (:func:`companion.runtime.steps.fly_cycle`: the pose as the planner's
+state, the planner, the inadmissible -> zero rule, the altitude hold) drives
+:func:`sitl_mock.dynamics.step`, and the flight is scored by the world's own
+definition of unreliable ground.
 """
 
 from __future__ import annotations
@@ -13,10 +15,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.camera_model import Pose
 from companion.core.grid import GridSpec
 from companion.planning.costmap import PlanningMap
-from companion.planning.dwa import DwaState
-from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
+from companion.planning.planner import PlannerConfig, PlannerState
+from companion.runtime.config import AppConfig
+from companion.runtime.steps import Motion, fly_cycle
+from companion.runtime.timebase import PoseEstimate
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
 from sitl_mock.dynamics import step as dynamics_step
 
@@ -82,6 +87,27 @@ def over_unreliable(
     return bad
 
 
+def estimated_pose(
+    truth: VehicleState, est_ne_m: tuple[float, float], time_s: float
+) -> PoseEstimate:
+    """What the app would read of the vehicle: the estimated horizontal position
+    (metres, map frame), the true altitude, heading, velocity and yaw rate (the mock's
+    drift moves the horizontal estimate only)."""
+    p, v = truth.position_ned_m, truth.velocity_ned_m_s
+    pose = Pose(est_ne_m[0], est_ne_m[1], float(p[2]), 0.0, 0.0, truth.yaw_rad)
+    return PoseEstimate(time_s, pose, float(v[0]), float(v[1]), float(v[2]), truth.yawspeed_rad_s)
+
+
+def motion_command(yaw_rad: float, motion: Motion, down_m_s: float) -> MotionCommand:
+    """A body-frame command (forward along the true heading ``yaw_rad``, the yaw rate,
+    the down speed) as the mock's NED velocity command: what the app's setpoint does."""
+    speed = motion.forward_m_s
+    return MotionCommand(
+        np.array([speed * math.cos(yaw_rad), speed * math.sin(yaw_rad), down_m_s]),
+        motion.yawspeed_rad_s,
+    )
+
+
 def fly(
     pmap: PlanningMap,
     unreliable_grid: npt.NDArray[np.bool_],
@@ -92,12 +118,14 @@ def fly(
     max_time_s: float = 300.0,
     physics_hz: float = 100.0,
 ) -> Flight:
-    """Fly from start to goal; stop at the goal or at ``max_time_s``.
+    """Fly from start to goal at ``altitude_m`` (held by the app's altitude hold); stop
+    at the goal or at ``max_time_s``.
 
     The compute-budget controller is switched off (the configured sample count is
     used every cycle) so that a flight repeats exactly, whatever the machine's load.
     """
     cfg = replace(cfg, adapt_budget=False)
+    app = AppConfig()  # the app's altitude hold (gain and climb cap)
     limits = KinematicLimits(
         max_speed_xy_m_s=cfg.dwa.max_speed_m_s + 1.0, yawspeed_max_rad_s=cfg.dwa.max_yawrate_rad_s
     )
@@ -114,35 +142,20 @@ def fly(
     times, pos, yaws, speeds, cycles = [0.0], [start_ne_m], [yaw0], [0.0], []
     reached, stops, recovery_cycles = False, 0, 0
     while t < max_time_s:
-        v_ne = truth.velocity_ned_m_s[:2]
-        forward = float(v_ne[0] * math.cos(truth.yaw_rad) + v_ne[1] * math.sin(truth.yaw_rad))
-        vehicle = DwaState(
-            float(truth.position_ned_m[0]),
-            float(truth.position_ned_m[1]),
-            truth.yaw_rad,
-            max(0.0, forward),
-            truth.yawspeed_rad_s,
+        here = (float(truth.position_ned_m[0]), float(truth.position_ned_m[1]))
+        cycle = fly_cycle(
+            pstate, estimated_pose(truth, here, t), pmap, goal_ne_m, cfg, altitude_m, app
         )
-        out = step(pstate, PlannerInputs(vehicle, pmap, goal_ne_m, t), cfg)
+        out = cycle.output
         pstate = out.state
         cycles.append(out.cycle_s)
         if out.at_goal:
             reached = True
             break
-        if out.decision.reason is not None:
+        if not cycle.motion.admissible:
             stops += 1
         recovery_cycles += out.recovery_level > 0
-        d = out.decision
-        cmd = MotionCommand(
-            np.array(
-                [
-                    d.speed_m_s * math.cos(truth.yaw_rad),
-                    d.speed_m_s * math.sin(truth.yaw_rad),
-                    0.8 * (truth.position_ned_m[2] + altitude_m),
-                ]
-            ),
-            d.yawrate_rad_s,
-        )
+        cmd = motion_command(truth.yaw_rad, cycle.motion, cycle.down_m_s)
         for _ in range(substeps):
             truth = dynamics_step(truth, cmd, 1.0 / physics_hz, limits)
         t += period

@@ -1,7 +1,7 @@
 """Mission control: what an upload or a command does to the loaded and flying mission.
 
 One mission may be *loaded* (accepted, waiting for ``start``) and one *flying*
-(an :class:`~companion.runtime.app.Application` serving it). Rules:
+(a :class:`FlightHandle`, the runtime's Application, serving it). Rules:
 
 * an upload is validated in a worker thread before anything changes; a refused
   one changes nothing;

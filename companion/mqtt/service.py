@@ -4,7 +4,12 @@
 it builds one :class:`~companion.mqtt.messages.Telemetry` from the vehicle's
 telemetry and the flying mission and queues it (skipped while the broker is
 away: a burst of stale positions after a reconnect helps nobody). Events come
-from the Application's ``/mission`` and ``/events`` records.
+from the flight's ``/mission`` and ``/events`` records (its ``listeners``).
+
+Typed on :class:`ServedFlight` (mission control's
+:class:`~companion.mqtt.control.FlightHandle`, with the listeners and ``close``),
+never on the runtime's Application: the process entry
+(:func:`companion.runtime.entry.run`) hands it the factory and ``fly``.
 """
 
 from __future__ import annotations
@@ -14,17 +19,30 @@ import math
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol, TypeVar
 
 from companion.errors import CompanionError
 from companion.mqtt.bridge import MqttBridge
-from companion.mqtt.control import Loaded, MissionControl
+from companion.mqtt.control import FlightHandle, Loaded, MissionControl
 from companion.mqtt.messages import QOS_RELIABLE, QOS_TELEMETRY, Event, Status, Telemetry, encode
+from companion.runtime.run_types import RunOptions, RunResult
 from companion.runtime.telemetry import VehicleTelemetry
 from mission.model import Mission, MissionError, mission_digest
 
-if TYPE_CHECKING:
-    from companion.runtime.app import Application, RunOptions, RunResult
+Listener = Callable[[str, dict[str, Any]], None]
+
+
+class ServedFlight(FlightHandle, Protocol):
+    """A flight the service flies: mission control's handle, the listeners its
+    ``/mission`` and ``/events`` records go to, and ``close`` (its workers stop)."""
+
+    @property
+    def listeners(self) -> list[Listener]: ...
+
+    def close(self) -> None: ...
+
+
+F = TypeVar("F", bound=ServedFlight)
 
 
 def status_of(control: MissionControl, vehicle_id: str) -> Status:
@@ -100,8 +118,8 @@ async def telemetry_task(
         bridge.publish(bridge.topics.telemetry, encode(message), QOS_TELEMETRY)
 
 
-def event_forwarder(bridge: MqttBridge, control: MissionControl) -> Any:
-    """A listener for ``Application.listeners``: every transition and event to ``events``."""
+def event_forwarder(bridge: MqttBridge, control: MissionControl) -> Listener:
+    """A listener for a flight's ``listeners``: every transition and event to ``events``."""
 
     def forward(channel: str, payload: dict[str, Any]) -> None:
         current = control.current()
@@ -137,8 +155,8 @@ async def serve(
     options: RunOptions,
     vehicle: VehicleTelemetry,
     root: asyncio.TaskGroup,
-    application: Callable[[Mission, bool], Awaitable[Application]],
-    fly: Callable[[Application, asyncio.Event], Awaitable[RunResult]],
+    application: Callable[[Mission, bool], Awaitable[F]],
+    fly: Callable[[F, asyncio.Event], Awaitable[RunResult]],
     shutdown: asyncio.Event,
     ready: Callable[[], object] = lambda: None,
 ) -> RunResult:
@@ -147,8 +165,9 @@ async def serve(
     ``ready`` is called once the ``mqtt`` task is started (run() sends systemd's
     ``READY=1`` there): it does not wait for the broker, which may be down.
     ``missions`` waits for a ``start`` (or flies ``options.mission`` first), flies it
-    with a fresh Application, returns to idle and waits again. At ``shutdown`` a
-    flying mission leaves through its failsafe path (the Application sees the same
+    with a fresh flight (``application(mission, takeover)``), returns to idle and
+    waits again. At ``shutdown`` a
+    flying mission leaves through its failsafe path (the flight sees the same
     ``shutdown`` event), no new one starts, and the retained status goes ``offline``.
     Returns the last mission's result (``idle`` when none flew).
     """
@@ -230,11 +249,7 @@ async def serve(
                 await asyncio.shield(mqtt_task)
         except TimeoutError:
             mqtt_task.cancel()
-    if last is not None:
-        return last
-    from companion.runtime.app import RunResult
-
-    return RunResult("idle", False, 0.0, 0, 0, None, None, 0, ())
+    return last if last is not None else RunResult.idle()
 
 
 __all__ = ["event_forwarder", "serve", "status_of", "telemetry_of", "telemetry_task"]

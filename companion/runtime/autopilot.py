@@ -88,6 +88,18 @@ class Autopilot:
                 out[name] = None
         return out
 
+    async def armed(self) -> bool:
+        """The autopilot's armed flag, read now (not the 2 Hz status)."""
+        return bool(await self.link.telemetry.armed())
+
+    async def healthy(self) -> bool:
+        """Every health check of the autopilot passes."""
+        return bool(await self.link.telemetry.health_all_ok())
+
+    async def home(self) -> Any:
+        """The home position (MAVSDK's Position: ``latitude_deg``, ``longitude_deg``)."""
+        return await self.link.telemetry.home()
+
     async def arm(self) -> None:
         await self.link.call("arm", self.link.action.arm())
 

@@ -19,69 +19,18 @@
 from __future__ import annotations
 
 import asyncio
-import enum
 import logging
 import math
 import time
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from companion.errors import CompanionError
 from companion.runtime.autopilot import BodyVelocity
-
-if TYPE_CHECKING:
-    from companion.runtime.app import Application
+from companion.runtime.config import FailsafeConfig
+from companion.runtime.mission_types import Interrupt, MissionHost, Phase
+from mission.model import Mission
 
 log = logging.getLogger(__name__)
-
-
-class Phase(enum.StrEnum):
-    PREFLIGHT = "preflight"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    OFFBOARD = "offboard"
-    TRANSIT = "transit"
-    FAILSAFE = "failsafe"
-    LINK_LOST = "link_lost"
-    END_ACTION = "end_action"
-    DONE = "done"
-    ABORTED = "aborted"
-
-    @property
-    def flying(self) -> bool:
-        """Phases in which the vehicle may be in the air under the companion's command."""
-        return self in (
-            Phase.TAKEOFF,
-            Phase.OFFBOARD,
-            Phase.TRANSIT,
-            Phase.FAILSAFE,
-            Phase.LINK_LOST,
-            Phase.END_ACTION,
-        )
-
-
-@dataclass(frozen=True)
-class Interrupt:
-    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort.
-
-    ``end_action``: for ``end``, the action to carry out instead of the mission's
-    (the MQTT ``land`` command), None: the mission's own; for ``rtl``, ``land``
-    instead of the return (the low-battery action), None: return to launch.
-    """
-
-    action: str
-    kind: str
-    reason: str
-    end_action: str | None = None
-
-    @property
-    def rank(self) -> int:
-        """Which request wins when several come: returning home on a low battery beats
-        everything; leaving the fence or losing the camera beats a plain hold."""
-        return _RANKS[self.action]
-
-
-_RANKS = {"abort": 0, "hold": 1, "link_lost": 2, "end": 3, "rtl": 4}
 
 
 class _Interrupted(Exception):
@@ -91,11 +40,20 @@ class _Interrupted(Exception):
 
 
 class MissionRunner:
-    """Owns the mission's lifetime; :meth:`run` returns when the mission has ended."""
+    """Owns the mission's lifetime; :meth:`run` returns when the mission has ended.
 
-    def __init__(self, app: Application) -> None:
-        self.app = app
-        self.mission = app.mission
+    ``takeover``: the vehicle is in the air under this companion (a mission replaced
+    in flight): the runner takes over from the air instead of arming."""
+
+    def __init__(
+        self, host: MissionHost, mission: Mission, failsafe: FailsafeConfig, takeover: bool
+    ) -> None:
+        self.host = host
+        self.mission = mission
+        self.failsafe = failsafe
+        self.takeover = takeover
+        # pause: zero velocity in transit, offboard kept, until resume (the MQTT command).
+        self.paused = False
         self.phase = Phase.PREFLIGHT
         self.reached = False
         self.target_ne_m: tuple[float, float] | None = None
@@ -106,6 +64,17 @@ class MissionRunner:
         self._end_action_started: str | None = None
         self._wake = asyncio.Event()
         self.failsafe_params: dict[str, Any] = {}
+
+    def state(self) -> str:
+        """The phase, or ``paused`` while a pause holds the vehicle in transit."""
+        if self.paused and self.phase is Phase.TRANSIT:
+            return "paused"
+        return self.phase.value
+
+    @property
+    def flying_transit(self) -> bool:
+        """In transit and not paused: the planner's commands are flown."""
+        return self.phase is Phase.TRANSIT and not self.paused
 
     def seconds_in_transit(self, now_s: float) -> float | None:
         """Local seconds since transit began; None outside transit."""
@@ -125,7 +94,7 @@ class MissionRunner:
         floor = self._handling.rank if self._handling is not None else -1
         if interrupt.rank <= floor or (pending is not None and interrupt.rank <= pending.rank):
             return  # already handled, or a request that ranks higher is pending
-        self.app.event(interrupt.kind, "critical", interrupt.reason)
+        self.host.event(interrupt.kind, "critical", interrupt.reason)
         self._interrupt = interrupt
         self._wake.set()
 
@@ -146,7 +115,7 @@ class MissionRunner:
 
     def request_low_battery(self, reason: str) -> None:
         """The failsafe's ``low_battery_action`` (rtl or land), ranked as a return."""
-        action = self.app.config.failsafe.low_battery_action
+        action = self.failsafe.low_battery_action
         self._request(Interrupt("rtl", "low battery", f"{reason}: {action}", action))
 
     @property
@@ -162,15 +131,51 @@ class MissionRunner:
         for the link, then holds (see :meth:`_handle`)."""
         self._request(Interrupt("link_lost", "link lost", "MAVLink lost: commanding stopped"))
 
+    def command(self, name: str, reason: str) -> str | None:
+        """An operator's command (MQTT): None when carried out or requested, else why not.
+
+        abort -> hold and abort; rtl -> return to launch; land -> hold, then land;
+        pause -> zero velocity in transit (offboard kept) until resume; replace -> hold
+        and abort, for a mission that takes over from the air.
+        """
+        phase = self.phase
+        if phase in (Phase.DONE, Phase.ABORTED):
+            return f"the mission has ended ({phase.value})"
+        if name == "pause":
+            if phase is not Phase.TRANSIT:
+                return f"pause acts in transit only (now {phase.value})"
+            self.paused = True
+            self.host.event("pause", "info", reason)
+        elif name == "resume":
+            if not self.paused:
+                return "not paused"
+            self.paused = False
+            self.host.event("resume", "info", reason)
+        elif name == "abort":
+            self.request_abort(reason)
+        elif name == "rtl":
+            self.request_rtl(reason, kind="rtl command")
+        elif name == "land":
+            self.request_end("land command", reason, end_action="land")
+        elif name == "replace":
+            if self.landing:
+                return "a landing or a return to launch is under way"
+            if not phase.flying and phase is not Phase.PREFLIGHT and phase is not Phase.ARM:
+                return f"cannot replace in phase {phase.value}"
+            self.request_hold("replaced", reason)
+        else:
+            return f"unknown command {name!r}"
+        return None
+
     # ------------------------------------------------------------ the machine
     def _to(self, phase: Phase, reason: str) -> None:
         if phase is self.phase or self.phase in (Phase.DONE, Phase.ABORTED):
             return
         log.info("mission: %s -> %s (%s)", self.phase.value, phase.value, reason)
-        self.app.record(
+        self.host.record(
             "/mission",
             {
-                "time_s": self.app.vehicle_now_s(),
+                "time_s": self.host.vehicle_now_s(),
                 "from_state": self.phase.value,
                 "to_state": phase.value,
                 "reason": reason,
@@ -220,20 +225,20 @@ class MissionRunner:
             self._to(Phase.ABORTED, "cancelled")
             raise
         except Exception as exc:
-            self.app.event("error", "critical", f"{exc.__class__.__name__}: {exc}")
+            self.host.event("error", "critical", f"{exc.__class__.__name__}: {exc}")
             await self._safe_hold(str(exc))
             self._to(Phase.ABORTED, str(exc))
             raise
 
     async def _fly(self) -> None:
-        app, autopilot, tel = self.app, self.app.autopilot, self.app.link.telemetry
+        host, autopilot = self.host, self.host.autopilot
 
         async def stamped() -> bool:
             # The first stamped telemetry fixes the vehicle clock every log entry uses.
-            return app.clock.offset_s is not None and app.poses.latest() is not None
+            return host.clock.offset_s is not None and host.poses.latest() is not None
 
         await self._until("first position and attitude", stamped, 30.0)
-        if app.takeover and await tel.armed():
+        if self.takeover and await autopilot.armed():
             await self._take_over()
         else:
             await self._start_on_the_ground()
@@ -244,7 +249,7 @@ class MissionRunner:
             name = "goal" if i == len(self.mission.targets) - 1 else f"waypoint {i}"
 
             async def arrived(t: tuple[float, float] = self.target_ne_m) -> bool:
-                pose = app.poses.latest()
+                pose = host.poses.latest()
                 if pose is None:
                     return False
                 p = pose.pose_ned
@@ -252,7 +257,7 @@ class MissionRunner:
 
             await self._until(f"reach {name}", arrived, 1800.0)
             self.targets_done = i + 1
-            app.event("transit", "info", f"reached {name} ({target.north_m}, {target.east_m})")
+            host.event("transit", "info", f"reached {name} ({target.north_m}, {target.east_m})")
         self.reached = True
         self._to(Phase.END_ACTION, "goal reached")
         await self._end_action(self.mission.end_action, wait=True)
@@ -261,10 +266,10 @@ class MissionRunner:
     async def _take_over(self) -> None:
         """A mission that replaced the one this companion was flying: the vehicle is in
         the air (holding, armed); offboard again from where it is, no arming, no takeoff."""
-        app, autopilot = self.app, self.app.autopilot
+        host, autopilot = self.host, self.host.autopilot
 
         async def seeing() -> bool:
-            return app.frames_seen > 0
+            return host.frames_seen > 0
 
         await self._until("first camera frame through perception", seeing, 30.0)
         self._to(Phase.OFFBOARD, "taking over in the air (mission replaced)")
@@ -272,28 +277,28 @@ class MissionRunner:
 
     async def _start_on_the_ground(self) -> None:
         """Preflight, arm, takeoff, offboard."""
-        app, autopilot, tel = self.app, self.app.autopilot, self.app.link.telemetry
+        host, autopilot = self.host, self.host.autopilot
 
         async def healthy() -> bool:
-            return bool(await tel.health_all_ok())
+            return await autopilot.healthy()
 
         await self._until("health OK", healthy, 90.0, 0.25)
-        if await tel.armed():
+        if await autopilot.armed():
             # A restarted companion must never take over a flight in progress.
             raise CompanionError("the vehicle is already armed: not taking over a flight")
 
         async def seeing() -> bool:
-            return app.frames_seen > 0
+            return host.frames_seen > 0
 
         await self._until("first camera frame through perception", seeing, 30.0)
-        low = app.config.failsafe.low_battery_pct
-        if app.battery_pct is not None and app.battery_pct <= low + 5.0:
-            raise CompanionError(f"battery at {app.battery_pct:.0f} %: too low to start")
-        home = await self._step("home position", tel.home(), 10.0)
+        low = self.failsafe.low_battery_pct
+        if host.battery_pct is not None and host.battery_pct <= low + 5.0:
+            raise CompanionError(f"battery at {host.battery_pct:.0f} %: too low to start")
+        home = await self._step("home position", autopilot.home(), 10.0)
         self.failsafe_params = await self._step(
             "failsafe parameters", autopilot.failsafe_parameters(), 30.0
         )
-        app.event(
+        host.event(
             "preflight",
             "info",
             f"{autopilot.flavour.value}: home {home.latitude_deg:.6f}, {home.longitude_deg:.6f}; "
@@ -305,7 +310,7 @@ class MissionRunner:
         await self._step("takeoff", autopilot.takeoff(self.mission.altitude_m), 15.0)
 
         async def at_altitude() -> bool:
-            pose = app.poses.latest()
+            pose = host.poses.latest()
             return pose is not None and -pose.pose_ned.down_m > self.mission.altitude_m - 0.7
 
         await self._until("takeoff altitude", at_altitude, 90.0)
@@ -313,13 +318,13 @@ class MissionRunner:
         await self._step("offboard", autopilot.start_offboard(BodyVelocity(0, 0, 0, 0)), 15.0)
 
     async def _end_action(self, action: str, wait: bool) -> None:
-        autopilot, tel = self.app.autopilot, self.app.link.telemetry
+        autopilot = self.host.autopilot
         self._end_action_started = action
         await autopilot.end_action(action)
         if action == "land" and wait:
 
             async def disarmed() -> bool:
-                return not await tel.armed()
+                return not await autopilot.armed()
 
             await self._until("landing", disarmed, 180.0, 0.25)
 
@@ -329,7 +334,7 @@ class MissionRunner:
             return
         try:
             async with asyncio.timeout(10.0):
-                await asyncio.shield(self.app.autopilot.hold(reason))
+                await asyncio.shield(self.host.autopilot.hold(reason))
         except Exception as exc:
             log.error("hold failed: %r", exc)
 
@@ -349,15 +354,15 @@ class MissionRunner:
         action, reason = interrupt.action, f"{interrupt.kind}: {interrupt.reason}"
         if action == "link_lost":
             self._to(Phase.LINK_LOST, reason)
-            wait_s = self.app.config.failsafe.link_wait_s
+            wait_s = self.failsafe.link_wait_s
             deadline = time.monotonic() + wait_s
-            while not self.app.connected and time.monotonic() < deadline:  # noqa: ASYNC110 - a 2 Hz poll sets it
+            while not self.host.connected and time.monotonic() < deadline:  # noqa: ASYNC110 - a 2 Hz poll sets it
                 await asyncio.sleep(0.1)
-            if not self.app.connected:
-                self.app.event("link lost", "critical", f"no link for {wait_s:.0f} s: giving up")
+            if not self.host.connected:
+                self.host.event("link lost", "critical", f"no link for {wait_s:.0f} s: giving up")
                 return
-            after = self.app.config.failsafe.link_lost_action
-            self.app.event("link back", "warning", f"MAVLink back: {after}")
+            after = self.failsafe.link_lost_action
+            self.host.event("link back", "warning", f"MAVLink back: {after}")
             if after == "hold":
                 await self._safe_hold(reason)
             else:
@@ -370,7 +375,7 @@ class MissionRunner:
             try:
                 await self._end_action(interrupt.end_action or self.mission.end_action, wait=False)
             except Exception as exc:
-                self.app.event("error", "critical", f"end action failed: {exc!r}")
+                self.host.event("error", "critical", f"end action failed: {exc!r}")
         elif action == "rtl":  # a return, or the low-battery action (land)
             await self._return_or_land(interrupt.end_action or "rtl", reason)
 
@@ -379,7 +384,10 @@ class MissionRunner:
         try:
             self._end_action_started = what
             self._to(Phase.END_ACTION, reason)
-            await self.app.autopilot.end_action(what)
+            await self.host.autopilot.end_action(what)
         except Exception as exc:
-            self.app.event("error", "critical", f"{what.upper()} failed: {exc!r}; holding")
+            self.host.event("error", "critical", f"{what.upper()} failed: {exc!r}; holding")
             await self._safe_hold(reason)
+
+
+__all__ = ["Interrupt", "MissionHost", "MissionRunner", "Phase"]

@@ -34,7 +34,7 @@ import numpy.typing as npt
 from companion.core.camera_model import CameraModel, Pose, ground_intersections
 from companion.core.sitemap import World
 from companion.perception.gate import GateWeights
-from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.perception.pipeline import PerceptionConfig, PerceptionState
 from companion.planning.bound import DEFAULT_K, LowerBound, lower_bound
 from companion.planning.costmap import (
     CostMapConfig,
@@ -44,18 +44,18 @@ from companion.planning.costmap import (
     to_planning_map,
 )
 from companion.planning.costs import CostProfile, get_profile
-from companion.planning.dwa import DwaState
-from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState
-from companion.planning.planner import step as planner_step
-from companion.runtime.app import (
+from companion.planning.planner import PlannerConfig, PlannerState
+from companion.runtime.config import AppConfig
+from companion.runtime.mission_setup import (
     mission_grid,
     mission_static_obstacles,
     planner_config,
     seed_with_world,
 )
-from companion.runtime.config import AppConfig
+from companion.runtime.steps import fly_cycle, perception_step
 from mission.model import Mission, validate_mission
 from simtools.evaluation.metrics import TrackScore, corridor_mask, map_error, score_track
+from simtools.simulate import estimated_pose, motion_command
 from sitl_mock.drift import Placement, VisualDrift
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
 from sitl_mock.dynamics import step as dynamics_step
@@ -393,12 +393,14 @@ def fly(
                 moved = footprint_moved_share(camera, est_pose, last_keyframe_pose)
                 take = moved > setup.gate.moved_share
             if take:
-                pstate, result = perceive(pstate, bgr, est_pose, t, gate_weights, segment, pconfig)
-                if result.keyframe:
+                pstate, result, fresh = perception_step(
+                    pstate, bgr, est_pose, t, gate_weights, segment, pconfig
+                )
+                if fresh is not None:
                     assert result.segment_ms is not None
                     segment_ms.append(result.segment_ms)
                     last_keyframe_pose = est_pose
-                    pmap = to_planning_map(pstate.cmap, profile, cm_config)
+                    pmap = fresh
             else:
                 pstate = replace(pstate, frames=pstate.frames + 1)
             frame_index += 1
@@ -406,30 +408,17 @@ def fly(
             times.append(t)
             true_pts.append((float(p[0]) + home[0], float(p[1]) + home[1]))
             est_pts.append((est_local[0] + home[0], est_local[1] + home[1]))
-            v = truth.velocity_ned_m_s
-            forward = float(v[0] * math.cos(truth.yaw_rad) + v[1] * math.sin(truth.yaw_rad))
-            vehicle = DwaState(
-                est_local[0], est_local[1], truth.yaw_rad, max(0.0, forward), truth.yawspeed_rad_s
-            )
-            out = planner_step(state, PlannerInputs(vehicle, pmap, goal_local, t), cfg)
+            # The app's own step: the estimate as the planner's state, the planner, the
+            # inadmissible -> zero rule and the altitude hold (on the estimated altitude).
+            pose = estimated_pose(truth, est_local, t)
+            cycle = fly_cycle(state, pose, pmap, goal_local, cfg, setup.altitude_m, app)
+            out = cycle.output
             state = out.state
             cycle_ms.append(out.cycle_s * 1000.0)
             if out.at_goal:
                 reached = True
                 break
-            d = out.decision
-            admissible = d.reason is None
-            speed = d.speed_m_s if admissible else 0.0
-            yawrate = d.yawrate_rad_s if admissible else 0.0
-            # The app's altitude hold: a P term on the estimated altitude, capped.
-            error_m = float(p[2]) + setup.altitude_m
-            down = float(
-                np.clip(-app.altitude_gain_per_s * error_m, -app.max_climb_m_s, app.max_climb_m_s)
-            )
-            cmd = MotionCommand(
-                np.array([speed * math.cos(truth.yaw_rad), speed * math.sin(truth.yaw_rad), down]),
-                yawrate,
-            )
+            cmd = motion_command(truth.yaw_rad, cycle.motion, cycle.down_m_s)
         truth = dynamics_step(truth, cmd, dt, limits)
         offset = drift.step(truth, dt).position_offset_ned_m[:2]
 

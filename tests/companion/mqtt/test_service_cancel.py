@@ -13,8 +13,8 @@ from typing import Any, cast
 import pytest
 
 from companion.mqtt.service import serve
-from companion.runtime.app import RunOptions, RunResult
 from companion.runtime.config import AppConfig, MqttConfig
+from companion.runtime.run_types import RunOptions, RunResult
 from companion.runtime.telemetry import VehicleTelemetry
 from mission.model import Mission, parse_mission
 from tests.companion.mqtt.test_bridge import StandInFlight

@@ -21,7 +21,7 @@ from typing import Any
 
 import pytest
 
-import companion.runtime.app as app_module
+import companion.runtime.steps as steps_module
 from companion.runtime.config import AppConfig, FailsafeConfig
 from companion.runtime.flightlog import read_log
 from mission.model import Mission, PointNE, load_mission, parse_mission, point_in_polygon
@@ -222,13 +222,13 @@ async def test_a_dead_camera_means_zero_velocity_then_the_end_action(tmp_path: P
 
 
 class Stall:
-    """Replace ``app_module.<name>`` by a wrapper that blocks once ``moved(args)`` holds,
+    """Replace ``steps_module.<name>`` by a wrapper that blocks once ``moved(args)`` holds,
     and notes when the real step last returned before that (the last good output)."""
 
     def __init__(
         self, monkeypatch: pytest.MonkeyPatch, name: str, moved: Callable[[tuple[Any, ...]], bool]
     ) -> None:
-        real_step = getattr(app_module, name)
+        real_step = getattr(steps_module, name)
         self.started = threading.Event()
         self.release = threading.Event()
         self.last_return: list[float] = []
@@ -242,7 +242,7 @@ class Stall:
                 self.last_return.append(time.monotonic())
             return out
 
-        monkeypatch.setattr(app_module, name, stalling_step)
+        monkeypatch.setattr(steps_module, name, stalling_step)
 
 
 def first_zero_after_moving(result: DemoResult, t_last: float) -> float:
@@ -334,7 +334,7 @@ async def test_a_stuck_perception_worker_means_zero_velocity_then_hold(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # The frame's pose north of 15 m: well into the transit.
-    stall = Stall(monkeypatch, "_perception_step", lambda args: args[2].north_m > 15.0)
+    stall = Stall(monkeypatch, "perception_step", lambda args: args[2].north_m > 15.0)
     config = fast_config()
     try:
         result = await fly(tmp_path, "px4", crossing(), config)

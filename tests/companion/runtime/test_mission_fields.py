@@ -17,15 +17,11 @@ from companion.link import LinkConfig, VehicleLink
 from companion.planning.costs import get_profile
 from companion.planning.critics import objective_weights
 from companion.planning.global_planner import GlobalConfig
-from companion.runtime.app import (
-    Application,
-    RunOptions,
-    local_mission,
-    mission_app_config,
-    mission_profile,
-    planner_config,
-)
+from companion.runtime.app import Application
 from companion.runtime.config import AppConfig, FailsafeConfig
+from companion.runtime.entry import local_mission
+from companion.runtime.mission_setup import mission_app_config, mission_profile, planner_config
+from companion.runtime.run_types import RunOptions
 from companion.runtime.telemetry import VehicleTelemetry
 from mission.model import load_mission, parse_mission
 

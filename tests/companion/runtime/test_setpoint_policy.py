@@ -17,10 +17,12 @@ from typing import Any, cast
 
 import pytest
 
-from companion.runtime.app import Application, Command, RunOptions
+from companion.runtime.app import Application
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.config import AppConfig, FailsafeConfig
 from companion.runtime.mission_runner import Phase
+from companion.runtime.run_types import RunOptions
+from companion.runtime.steps import Command
 from companion.runtime.timebase import AttitudeSample, PositionSample
 from mission.model import parse_mission
 

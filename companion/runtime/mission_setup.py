@@ -1,0 +1,126 @@
+"""A flight's set-up from its mission: the grid, the static obstacles, the cost
+profile, the planner's configuration, the failsafe settings and the site prior.
+
+Pure functions of the mission (and, for the prior, a site map); the app, the
+lockstep evaluation and the demo build their flights with these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.core.sitemap import World
+from companion.core.taxonomy import class_index
+from companion.planning.costmap import CostMap, GridSpec, static_layer
+from companion.planning.costs import CostProfile, get_profile
+from companion.planning.critics import objective_weights
+from companion.planning.dwa import DwaConfig
+from companion.planning.global_planner import GlobalConfig
+from companion.planning.planner import PlannerConfig
+from companion.runtime.config import AppConfig
+from mission.model import Mission
+
+
+def mission_grid(mission: Mission, resolution_m: float, margin_m: float) -> GridSpec:
+    """A NED grid covering the geofence (or home and the targets) plus a margin."""
+    if mission.geofence is not None:
+        pts = [(p.north_m, p.east_m) for p in mission.geofence.polygon]
+    else:
+        pts = [(0.0, 0.0), *((p.north_m, p.east_m) for p in mission.targets)]
+    arr = np.asarray(pts, np.float64)
+    lo = arr.min(axis=0) - margin_m
+    hi = arr.max(axis=0) + margin_m
+    return GridSpec.covering(
+        float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]), resolution_m
+    )
+
+
+def mission_static_obstacles(mission: Mission, grid: GridSpec) -> npt.NDArray[np.bool_]:
+    """Cells the planner must never enter: outside the fence, inside no-fly polygons."""
+    fence = (
+        None
+        if mission.geofence is None
+        else [(p.north_m, p.east_m) for p in mission.geofence.polygon]
+    )
+    zones = tuple([(p.north_m, p.east_m) for p in zone] for zone in mission.no_fly)
+    return static_layer(grid, fence, zones)
+
+
+def seed_with_world(
+    cmap: CostMap,
+    world: World,
+    world_home_ne_m: tuple[float, float],
+    profile: CostProfile,
+    weight: float = 1.0,
+) -> CostMap:
+    """The site map as a prior: every cell it covers starts with its class's cost,
+    worth ``weight`` observations (camera evidence then takes over).
+
+    ``world_home_ne_m``: where the map's home (its NED origin) lies in the world's
+    metres. Cells off the world are left as they were."""
+    g = cmap.grid
+    ii, jj = np.mgrid[0 : g.rows, 0 : g.cols]
+    north, east = g.centre(ii, jj)
+    row, col, inside = world.pixel_of(north + world_home_ne_m[0], east + world_home_ne_m[1])
+    h, w = world.labels.shape
+    labels = world.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
+    cost = profile.costs[labels].astype(np.float32)
+    seeded = np.where(inside, weight, 0.0).astype(np.float32)
+    return replace(
+        cmap,
+        cost_sum=(cmap.cost_sum + np.where(inside, cost * weight, 0.0)).astype(np.float32),
+        weight=(cmap.weight + seeded).astype(np.float32),
+    )
+
+
+def planner_config(mission: Mission) -> PlannerConfig:
+    """The mission's planner at the mission's cruise speed, with its critic weights
+    and exposure discount where it sets them (the others stay the objective's)."""
+    dwa = replace(DwaConfig(), max_speed_m_s=mission.cruise_m_s)
+    weights = mission.planner_weights
+    if weights.discount_per_s is not None:
+        dwa = replace(dwa, discount_per_s=weights.discount_per_s)
+    overrides = weights.critic_overrides()
+    global_planner = GlobalConfig()
+    if overrides:
+        base = objective_weights(dwa.objective, dwa.max_speed_m_s, global_planner.cost_weight)
+        dwa = replace(dwa, weights=replace(base, **overrides))
+    return PlannerConfig(
+        kind=mission.planner,
+        dwa=dwa,
+        global_planner=global_planner,
+        goal_tolerance_m=mission.goal_tolerance_m,
+    )
+
+
+def mission_profile(mission: Mission) -> CostProfile:
+    """The mission's cost profile with its per-class overrides."""
+    profile = get_profile(mission.cost_profile)
+    if not mission.cost_overrides:
+        return profile
+    costs = profile.costs.copy()
+    for name, cost in mission.cost_overrides.items():
+        costs[class_index(name)] = cost
+    return replace(profile, costs=costs)
+
+
+def mission_app_config(config: AppConfig, mission: Mission) -> AppConfig:
+    """``config`` with the mission's failsafe settings over its own."""
+    overrides: dict[str, Any] = dict(mission.failsafe.overrides())
+    if not overrides:
+        return config
+    return replace(config, failsafe=replace(config.failsafe, **overrides))
+
+
+__all__ = [
+    "mission_app_config",
+    "mission_grid",
+    "mission_profile",
+    "mission_static_obstacles",
+    "planner_config",
+    "seed_with_world",
+]
