@@ -10,7 +10,7 @@ definition of unreliable ground.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,7 @@ class Flight:
     ``stops``: cycles with no admissible rollout. ``recoveries``: recoveries
     started by the stuck detector; ``recovery_s`` seconds flown in one.
     ``longest_hover_s``: the longest stretch below ``HOVER_M_S``, seconds.
+    ``altitude_m``: the altitude above home per step, metres.
     """
 
     times_s: Array
@@ -51,6 +52,7 @@ class Flight:
     recoveries: int = 0
     recovery_s: float = 0.0
     longest_hover_s: float = 0.0
+    altitude_m: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def duration_s(self) -> float:
@@ -117,9 +119,11 @@ def fly(
     altitude_m: float = 20.0,
     max_time_s: float = 300.0,
     physics_hz: float = 100.0,
+    start_altitude_m: float | None = None,
 ) -> Flight:
-    """Fly from start to goal at ``altitude_m`` (held by the app's altitude hold); stop
-    at the goal or at ``max_time_s``.
+    """Fly from start to goal at ``altitude_m`` (held by the app's altitude hold; the
+    flight starts at ``start_altitude_m``, None: at ``altitude_m``); stop at the goal
+    or at ``max_time_s``.
 
     The compute-budget controller is switched off (the configured sample count is
     used every cycle) so that a flight repeats exactly, whatever the machine's load.
@@ -130,8 +134,9 @@ def fly(
         max_speed_xy_m_s=cfg.dwa.max_speed_m_s + 1.0, yawspeed_max_rad_s=cfg.dwa.max_yawrate_rad_s
     )
     yaw0 = math.atan2(goal_ne_m[1] - start_ne_m[1], goal_ne_m[0] - start_ne_m[0])
+    start_up_m = altitude_m if start_altitude_m is None else start_altitude_m
     truth = VehicleState(
-        position_ned_m=np.array([start_ne_m[0], start_ne_m[1], -altitude_m]),
+        position_ned_m=np.array([start_ne_m[0], start_ne_m[1], -start_up_m]),
         yaw_rad=yaw0,
         on_ground=False,
     )
@@ -140,6 +145,7 @@ def fly(
     substeps = max(1, round(period * physics_hz))
     t = 0.0
     times, pos, yaws, speeds, cycles = [0.0], [start_ne_m], [yaw0], [0.0], []
+    altitudes = [-float(truth.position_ned_m[2])]
     reached, stops, recovery_cycles = False, 0, 0
     while t < max_time_s:
         here = (float(truth.position_ned_m[0]), float(truth.position_ned_m[1]))
@@ -163,6 +169,7 @@ def fly(
         pos.append((float(truth.position_ned_m[0]), float(truth.position_ned_m[1])))
         yaws.append(truth.yaw_rad)
         speeds.append(float(np.hypot(*truth.velocity_ned_m_s[:2])))
+        altitudes.append(-float(truth.position_ned_m[2]))
     positions = np.array(pos, dtype=np.float64)
     bad = over_unreliable(pmap.grid, unreliable_grid, positions)
     flight_m, unreliable_m = path_lengths(positions, bad)
@@ -180,4 +187,5 @@ def fly(
         pstate.recoveries,
         recovery_cycles * period,
         longest_run_s(np.array(speeds) < HOVER_M_S, period),
+        np.array(altitudes, np.float64),
     )

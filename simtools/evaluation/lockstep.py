@@ -112,7 +112,8 @@ class FlightSetup:
     does in the app), worth ``prior_weight`` observations (the app's: 1). ``profile``: the
     cost profile's name (None: the world's preset's when it has one, else ``default``).
     ``discount_per_s`` None keeps the planner's. ``objective``: the local planner's
-    (``progress`` or ``paper``)."""
+    (``progress`` or ``paper``). ``start_altitude_m``: where the flight starts, metres
+    above home (None: at ``altitude_m``, the altitude it holds)."""
 
     start_ne_m: tuple[float, float]
     goal_ne_m: tuple[float, float]
@@ -132,6 +133,7 @@ class FlightSetup:
     planner_hz: float = 10.0
     physics_hz: float = 50.0
     max_time_s: float = 300.0
+    start_altitude_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.segmentation not in SEGMENTATIONS:
@@ -168,7 +170,8 @@ class FlightResult:
     ``segment_ms``: per segmented frame (wall time); ``cycle_ms``: the planner's
     local cycle per planner period (wall time); ``map_error``: mean absolute cost
     error of the final map against the truth within ``MAP_ERROR_RADIUS_M`` of the
-    track; ``wall_s``: the flight's wall time.
+    track; ``wall_s``: the flight's wall time. ``true_altitude_m`` (N,): the true
+    altitude above home, metres, every planner period.
     """
 
     setup: FlightSetup
@@ -186,6 +189,7 @@ class FlightResult:
     map_error: float
     recoveries: int
     wall_s: float
+    true_altitude_m: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def keyframe_share(self) -> float:
@@ -333,8 +337,11 @@ def fly(
     drift = drift_model(placement, camera, setup, limits)
     effects = CameraEffects()
     yaw0 = math.atan2(goal_local[1], goal_local[0])
+    start_altitude_m = (
+        setup.altitude_m if setup.start_altitude_m is None else setup.start_altitude_m
+    )
     truth = VehicleState(
-        position_ned_m=np.array([0.0, 0.0, -setup.altitude_m]), yaw_rad=yaw0, on_ground=False
+        position_ned_m=np.array([0.0, 0.0, -start_altitude_m]), yaw_rad=yaw0, on_ground=False
     )
     offset = np.zeros(2)
     dt = 1.0 / setup.physics_hz
@@ -358,6 +365,7 @@ def fly(
     times: list[float] = []
     true_pts: list[tuple[float, float]] = []
     est_pts: list[tuple[float, float]] = []
+    altitudes: list[float] = []
     reached = False
 
     for tick in range(max_ticks + 1):
@@ -408,6 +416,7 @@ def fly(
             times.append(t)
             true_pts.append((float(p[0]) + home[0], float(p[1]) + home[1]))
             est_pts.append((est_local[0] + home[0], est_local[1] + home[1]))
+            altitudes.append(-float(p[2]))
             # The app's own step: the estimate as the planner's state, the planner, the
             # inadmissible -> zero rule and the altitude hold (on the estimated altitude).
             pose = estimated_pose(truth, est_local, t)
@@ -446,6 +455,7 @@ def fly(
         err,
         state.recoveries,
         time.perf_counter() - wall0,
+        np.array(altitudes, np.float64),
     )
 
 

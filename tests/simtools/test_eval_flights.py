@@ -113,6 +113,29 @@ def test_every_k_segments_exactly_every_kth_frame() -> None:
     assert r.keyframes == math.ceil(r.frames / 4)
 
 
+def test_an_altitude_error_is_corrected_by_the_apps_hold() -> None:
+    """Started 0.5 m below its 25 m: the lockstep flies the app's own step, whose hold is
+    0.8 /s per metre of error; with the mock's 0.15 s velocity lag the loop's roots are
+    real (-0.93 and -5.74 /s: no overshoot), about 0.006 m of error is left after 5 s in
+    theory, and 0.05 m allows for the 10 Hz hold and the jerk limit. An inverted sign
+    would end metres low."""
+    site = random_site(0, 40.0)
+    setup = FlightSetup(
+        site.start_ne_m,
+        site.goal_ne_m,
+        planner="dwa",
+        segmentation="oracle",
+        max_time_s=5.0,
+        start_altitude_m=24.5,
+    )
+    r = fly(site.world, setup, load_models())
+    assert r.true_altitude_m[0] == pytest.approx(24.5)
+    assert r.times_s[-1] == pytest.approx(5.0)  # flown the whole 5 s
+    assert abs(r.true_altitude_m[-1] - 25.0) < 0.05
+    assert max(r.true_altitude_m) < 25.0 + 1e-3  # no overshoot
+    assert all(np.diff(r.true_altitude_m) >= -1e-9)  # climbing only
+
+
 # ------------------------------------------------------------------ crafted flights
 #
 # A 60 m x 60 m world of grass with one band of water (unreliable) from 28 m to 34 m
