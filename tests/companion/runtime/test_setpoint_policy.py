@@ -1,4 +1,5 @@
-"""Application.setpoint_for: what goes to the autopilot, from the command's and the
+"""Application.setpoint_for (companion/runtime/steps.py ``setpoint`` over the app's
+slots and ages): what goes to the autopilot, from the command's and the
 camera's ages, and the altitude hold.
 
 The application is built without a vehicle: ``setpoint_for`` reads only the pose
@@ -138,12 +139,13 @@ def test_an_older_command_published_last_still_wins_and_is_judged_by_its_age(
 
 
 def test_no_command_yet_is_zero(app: Application) -> None:
-    at_altitude(app, 15.0)
+    # 1 m low: zero horizontally, and still the hold's climb of 0.8 /s x 1 m (exact).
+    at_altitude(app, 14.0)
     app.last_frame_local_s = NOW_S
     setpoint, source, age = app.setpoint_for(NOW_S)
     assert source == "zero"
     assert age is None
-    assert setpoint == BodyVelocity(0.0, 0.0, setpoint.down_m_s, 0.0)
+    assert setpoint == BodyVelocity(0.0, 0.0, -0.8, 0.0)
 
 
 def test_command_exactly_at_the_ttl_is_still_used(app: Application) -> None:
