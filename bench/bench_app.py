@@ -152,7 +152,7 @@ def instrumented(probe: Probe) -> Iterator[None]:
     """Wrap the three callables the pipeline goes through (looked up at each call in
     companion/runtime/steps.py, so the wrappers see every call); restore them on exit."""
     perception_step: Callable[..., Any] = steps_module.perception_step
-    planner_step: Callable[..., Any] = steps_module.planner_step
+    planner_step: Callable[..., Any] = steps_module.planner_step  # type: ignore[attr-defined]
     setpoint_for: Callable[..., Any] = Application.setpoint_for
 
     def timed_perception(*args: Any) -> Any:
@@ -189,13 +189,13 @@ def instrumented(probe: Probe) -> Iterator[None]:
         return out
 
     steps_module.perception_step = timed_perception  # type: ignore[assignment]
-    steps_module.planner_step = traced_planner
+    steps_module.planner_step = traced_planner  # type: ignore[attr-defined]
     Application.setpoint_for = traced_setpoint  # type: ignore[method-assign]
     try:
         yield
     finally:
         steps_module.perception_step = perception_step
-        steps_module.planner_step = planner_step
+        steps_module.planner_step = planner_step  # type: ignore[attr-defined]
         Application.setpoint_for = setpoint_for  # type: ignore[method-assign]
 
 
