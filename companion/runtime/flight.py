@@ -107,6 +107,8 @@ class Flight:
             self.mission, self.config.map_resolution_m, self.config.map_margin_m
         )
         self.static = mission_static_obstacles(self.mission, self.grid)
+        # takeover: the vehicle is in the air under this companion's command (a mission
+        # replaced in flight); the runner takes over from the air instead of arming.
         self.runner = MissionRunner(self, self.mission, self.config.failsafe, takeover)
         self.perception_pool = ThreadPoolExecutor(1, thread_name_prefix="perception")
         self.planner_pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
