@@ -6,13 +6,15 @@ Per physics tick (``physics_hz``): the mock's kinematics
 (:class:`sitl_mock.drift.VisualDrift`, the one ``sitl-mock run --world`` uses) moves
 the estimate. Every camera period the mock's renderer draws the view from the
 TRUE pose (with its effects and JPEG round trip), and the application's own
-perception step (:func:`companion.perception.pipeline.perceive`: gate,
-segmentation, fusion; then :func:`companion.planning.costmap.to_planning_map`)
-places it on the map with the ESTIMATED pose. Every planner period the planner
-(:func:`companion.planning.planner.step`, configured by the app's
-``planner_config`` for a mission built here) acts on the estimated pose; its
+perception step (:func:`companion.runtime.steps.perception_step`: gate,
+segmentation, fusion, the planning map) places it on the map with the ESTIMATED
+pose. Every planner period the app's own step
+(:func:`companion.runtime.steps.fly_cycle`: the estimate as the planner's state,
+:func:`companion.planning.planner.step` configured by the app's
+``planner_config`` for a mission built here, the inadmissible -> zero rule and
+the altitude hold on the estimated altitude) acts on the estimated pose; its
 command moves the vehicle as the app's setpoint would (body velocity along the
-true heading, altitude held by the app's P term on the estimated altitude).
+true heading).
 
 The idealisations, on purpose: perception and planning take no simulated time
 (a keyframe's map is in the next planner cycle), no frame is dropped, and the
