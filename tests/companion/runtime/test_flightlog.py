@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from companion.runtime import flightlog
+from companion.runtime import log_channels
 from companion.runtime.flightlog import (
     CHANNELS,
     SCHEMAS,
@@ -114,7 +114,7 @@ def plain(value: Any) -> Any:
 
 def test_the_channels_are_the_documented_ones() -> None:
     assert set(CHANNELS) == EXPECTED_CHANNELS
-    doc = flightlog.__doc__ or ""
+    doc = log_channels.__doc__ or ""
     for channel, schema in SCHEMAS.items():
         assert f"``{channel}``" in doc, f"{channel} missing from the module's table"
         assert schema["type"] == "object"
