@@ -11,7 +11,7 @@ payload repeats it as ``time_s``. Every channel is registered when the log
 opens, so an empty channel still shows in a viewer. The file's metadata record
 ``companion.flightlog`` holds ``format_version``.
 
-The channels and their schemas: :mod:`companion.runtime.flightlog_schema`.
+The channels, their fields and schemas: :mod:`companion.runtime.log_channels`.
 
 Writing never waits for the disk: :meth:`FlightLog.write` checks and encodes
 the payload in the caller's thread and puts it on a bounded queue that one
@@ -28,6 +28,7 @@ import asyncio
 import io
 import json
 import logging
+import math
 import queue
 import struct
 import threading
@@ -42,15 +43,25 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
-from companion.runtime.flightlog_schema import (
-    FORMAT_VERSION,
+from companion.runtime.log_channels import (
+    CHANNELS,
     SCHEMAS,
     STATS_CHANNEL,
     check_payload,
-    time_ns,
+    decode_png_b64,
+    encode_png_b64,
 )
 
 log = logging.getLogger(__name__)
+
+FORMAT_VERSION: Final = "1"
+
+
+def time_ns(time_s: float) -> int:
+    """Vehicle seconds as MCAP's unsigned nanoseconds; ValueError for negative or non-finite."""
+    if not (math.isfinite(time_s) and time_s >= 0):
+        raise ValueError(f"time_s must be finite and >= 0, got {time_s}")
+    return round(time_s * 1e9)
 
 
 class _McapWriter(Protocol):
@@ -348,3 +359,18 @@ def _read_truncated(path: Path) -> Iterator[LogRecord]:
             )
     records.sort(key=lambda r: r.time_s)
     yield from records
+
+
+__all__ = [
+    "CHANNELS",
+    "FORMAT_VERSION",
+    "SCHEMAS",
+    "STATS_CHANNEL",
+    "FlightLog",
+    "LogRecord",
+    "check_payload",
+    "decode_png_b64",
+    "encode_png_b64",
+    "read_log",
+    "time_ns",
+]

@@ -6,13 +6,15 @@ Per physics tick (``physics_hz``): the mock's kinematics
 (:class:`sitl_mock.drift.VisualDrift`, the one ``sitl-mock run --world`` uses) moves
 the estimate. Every camera period the mock's renderer draws the view from the
 TRUE pose (with its effects and JPEG round trip), and the application's own
-perception step (:func:`companion.perception.pipeline.perceive`: gate,
-segmentation, fusion; then :func:`companion.planning.costmap.to_planning_map`)
-places it on the map with the ESTIMATED pose. Every planner period the planner
-(:func:`companion.planning.planner.step`, configured by the app's
-``planner_config`` for a mission built here) acts on the estimated pose; its
+perception step (:func:`companion.runtime.steps.perception_step`: gate,
+segmentation, fusion, the planning map) places it on the map with the ESTIMATED
+pose. Every planner period the app's own step
+(:func:`companion.runtime.steps.fly_cycle`: the estimate as the planner's state,
+:func:`companion.planning.planner.step` configured by the app's
+``planner_config`` for a mission built here, the inadmissible -> zero rule and
+the altitude hold on the estimated altitude) acts on the estimated pose; its
 command moves the vehicle as the app's setpoint would (body velocity along the
-true heading, altitude held by the app's P term on the estimated altitude).
+true heading).
 
 The idealisations, on purpose: perception and planning take no simulated time
 (a keyframe's map is in the next planner cycle), no frame is dropped, and the
@@ -37,22 +39,22 @@ from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import CostProfile, get_profile
 from companion.mapping.fusion import empty_costmap
 from companion.mapping.inflation import planning_map_from_cost, to_planning_map
-from companion.mapping.pipeline import PerceptionConfig, PerceptionState, perceive
+from companion.mapping.pipeline import PerceptionConfig, PerceptionState
 from companion.mapping.planning_map import PlanningMap
 from companion.perception.gate import GateWeights
 from companion.planning.bound import DEFAULT_K, LowerBound, lower_bound
-from companion.planning.dwa import DwaState
-from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState
-from companion.planning.planner import step as planner_step
-from companion.runtime.app import (
+from companion.planning.planner import PlannerConfig, PlannerState
+from companion.runtime.config import AppConfig
+from companion.runtime.mission_setup import (
     mission_grid,
     mission_static_obstacles,
     planner_config,
     seed_with_world,
 )
-from companion.runtime.config import AppConfig
+from companion.runtime.steps import fly_cycle, perception_step
 from mission.model import Mission, validate_mission
 from simtools.evaluation.metrics import TrackScore, corridor_mask, map_error, score_track
+from simtools.simulate import estimated_pose, motion_command
 from sitl_mock.drift import Placement, VisualDrift
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
 from sitl_mock.dynamics import step as dynamics_step
@@ -109,7 +111,8 @@ class FlightSetup:
     does in the app), worth ``prior_weight`` observations (the app's: 1). ``profile``: the
     cost profile's name (None: the world's preset's when it has one, else ``default``).
     ``discount_per_s`` None keeps the planner's. ``objective``: the local planner's
-    (``progress`` or ``paper``)."""
+    (``progress`` or ``paper``). ``start_altitude_m``: where the flight starts, metres
+    above home (None: at ``altitude_m``, the altitude it holds)."""
 
     start_ne_m: tuple[float, float]
     goal_ne_m: tuple[float, float]
@@ -129,6 +132,7 @@ class FlightSetup:
     planner_hz: float = 10.0
     physics_hz: float = 50.0
     max_time_s: float = 300.0
+    start_altitude_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.segmentation not in SEGMENTATIONS:
@@ -165,7 +169,8 @@ class FlightResult:
     ``segment_ms``: per segmented frame (wall time); ``cycle_ms``: the planner's
     local cycle per planner period (wall time); ``map_error``: mean absolute cost
     error of the final map against the truth within ``MAP_ERROR_RADIUS_M`` of the
-    track; ``wall_s``: the flight's wall time.
+    track; ``wall_s``: the flight's wall time. ``true_altitude_m`` (N,): the true
+    altitude above home, metres, every planner period.
     """
 
     setup: FlightSetup
@@ -183,6 +188,7 @@ class FlightResult:
     map_error: float
     recoveries: int
     wall_s: float
+    true_altitude_m: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def keyframe_share(self) -> float:
@@ -330,8 +336,11 @@ def fly(
     drift = drift_model(placement, camera, setup, limits)
     effects = CameraEffects()
     yaw0 = math.atan2(goal_local[1], goal_local[0])
+    start_altitude_m = (
+        setup.altitude_m if setup.start_altitude_m is None else setup.start_altitude_m
+    )
     truth = VehicleState(
-        position_ned_m=np.array([0.0, 0.0, -setup.altitude_m]), yaw_rad=yaw0, on_ground=False
+        position_ned_m=np.array([0.0, 0.0, -start_altitude_m]), yaw_rad=yaw0, on_ground=False
     )
     offset = np.zeros(2)
     dt = 1.0 / setup.physics_hz
@@ -355,6 +364,7 @@ def fly(
     times: list[float] = []
     true_pts: list[tuple[float, float]] = []
     est_pts: list[tuple[float, float]] = []
+    altitudes: list[float] = []
     reached = False
 
     for tick in range(max_ticks + 1):
@@ -390,12 +400,14 @@ def fly(
                 moved = footprint_moved_share(camera, est_pose, last_keyframe_pose)
                 take = moved > setup.gate.moved_share
             if take:
-                pstate, result = perceive(pstate, bgr, est_pose, t, gate_weights, segment, pconfig)
-                if result.keyframe:
+                pstate, result, fresh = perception_step(
+                    pstate, bgr, est_pose, t, gate_weights, segment, pconfig
+                )
+                if fresh is not None:
                     assert result.segment_ms is not None
                     segment_ms.append(result.segment_ms)
                     last_keyframe_pose = est_pose
-                    pmap = to_planning_map(pstate.cmap, profile, cm_config)
+                    pmap = fresh
             else:
                 pstate = replace(pstate, frames=pstate.frames + 1)
             frame_index += 1
@@ -403,30 +415,18 @@ def fly(
             times.append(t)
             true_pts.append((float(p[0]) + home[0], float(p[1]) + home[1]))
             est_pts.append((est_local[0] + home[0], est_local[1] + home[1]))
-            v = truth.velocity_ned_m_s
-            forward = float(v[0] * math.cos(truth.yaw_rad) + v[1] * math.sin(truth.yaw_rad))
-            vehicle = DwaState(
-                est_local[0], est_local[1], truth.yaw_rad, max(0.0, forward), truth.yawspeed_rad_s
-            )
-            out = planner_step(state, PlannerInputs(vehicle, pmap, goal_local, t), cfg)
+            altitudes.append(-float(p[2]))
+            # The app's own step: the estimate as the planner's state, the planner, the
+            # inadmissible -> zero rule and the altitude hold (on the estimated altitude).
+            pose = estimated_pose(truth, est_local, t)
+            cycle = fly_cycle(state, pose, pmap, goal_local, cfg, setup.altitude_m, app)
+            out = cycle.output
             state = out.state
             cycle_ms.append(out.cycle_s * 1000.0)
             if out.at_goal:
                 reached = True
                 break
-            d = out.decision
-            admissible = d.reason is None
-            speed = d.speed_m_s if admissible else 0.0
-            yawrate = d.yawrate_rad_s if admissible else 0.0
-            # The app's altitude hold: a P term on the estimated altitude, capped.
-            error_m = float(p[2]) + setup.altitude_m
-            down = float(
-                np.clip(-app.altitude_gain_per_s * error_m, -app.max_climb_m_s, app.max_climb_m_s)
-            )
-            cmd = MotionCommand(
-                np.array([speed * math.cos(truth.yaw_rad), speed * math.sin(truth.yaw_rad), down]),
-                yawrate,
-            )
+            cmd = motion_command(truth.yaw_rad, cycle.motion, cycle.down_m_s)
         truth = dynamics_step(truth, cmd, dt, limits)
         offset = drift.step(truth, dt).position_offset_ned_m[:2]
 
@@ -454,6 +454,7 @@ def fly(
         err,
         state.recoveries,
         time.perf_counter() - wall0,
+        np.array(altitudes, np.float64),
     )
 
 

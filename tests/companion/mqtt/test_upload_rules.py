@@ -9,8 +9,8 @@ import pytest
 
 from companion.errors import ConfigError
 from companion.mqtt.control import MissionControl
-from companion.runtime.app import mission_app_config
 from companion.runtime.config import AppConfig, FailsafeConfig
+from companion.runtime.mission_setup import mission_app_config
 from mission.model import parse_mission_payload
 
 DEFAULTS = AppConfig()  # camera_zero_after_s 1 s

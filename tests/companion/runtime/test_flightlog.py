@@ -15,14 +15,16 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from companion.runtime import flightlog_schema
-from companion.runtime.flightlog import FlightLog, LogRecord, read_log
-from companion.runtime.flightlog_schema import (
+from companion.runtime import log_channels
+from companion.runtime.flightlog import (
     CHANNELS,
     SCHEMAS,
     STATS_CHANNEL,
+    FlightLog,
+    LogRecord,
     decode_png_b64,
     encode_png_b64,
+    read_log,
 )
 
 # The names the rest of the application writes; renaming one breaks its producers.
@@ -112,7 +114,7 @@ def plain(value: Any) -> Any:
 
 def test_the_channels_are_the_documented_ones() -> None:
     assert set(CHANNELS) == EXPECTED_CHANNELS
-    doc = flightlog_schema.__doc__ or ""
+    doc = log_channels.__doc__ or ""
     for channel, schema in SCHEMAS.items():
         assert f"``{channel}``" in doc, f"{channel} missing from the module's table"
         assert schema["type"] == "object"

@@ -1,5 +1,6 @@
-"""The flight log's channels: each one's JSON Schema, and the check and encoding
-every payload passes before it is written (:mod:`companion.runtime.flightlog`).
+"""The flight log's channels: each one's fields, its JSON Schema and the check every
+payload passes before it is written (:mod:`companion.runtime.flightlog` writes and
+reads the file).
 
 Channels (:data:`SCHEMAS` holds each one's JSON Schema; every field listed is
 required, ``|null`` marks those that may be null, ``?`` one that may be left out):
@@ -34,7 +35,6 @@ channel            fields (units in the names; vehicle time in seconds)
 
 NaN and infinite numbers, which JSON lacks, are written as null in any field (the
 schemas' descriptions say so): a reader takes null in a number field as unknown.
-
 """
 
 from __future__ import annotations
@@ -49,7 +49,6 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-FORMAT_VERSION: Final = "1"
 STATS_CHANNEL: Final = "/log/stats"
 
 JsonSchema = dict[str, Any]
@@ -311,13 +310,6 @@ def check_payload(channel: str, payload: Mapping[str, Any]) -> dict[str, Any]:
     return plain
 
 
-def time_ns(time_s: float) -> int:
-    """Vehicle seconds as MCAP's unsigned nanoseconds; ValueError for negative or non-finite."""
-    if not (math.isfinite(time_s) and time_s >= 0):
-        raise ValueError(f"time_s must be finite and >= 0, got {time_s}")
-    return round(time_s * 1e9)
-
-
 def encode_png_b64(image: npt.NDArray[np.uint8]) -> str:
     """A uint8 image (grey or BGR) as base64 PNG text, for ``*_png_b64`` fields."""
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image))
@@ -333,3 +325,14 @@ def decode_png_b64(text: str) -> npt.NDArray[np.uint8]:
     if image is None or image.dtype != np.uint8:
         raise ValueError("not a uint8 PNG")
     return np.asarray(image, np.uint8)
+
+
+__all__ = [
+    "CHANNELS",
+    "SCHEMAS",
+    "STATS_CHANNEL",
+    "JsonSchema",
+    "check_payload",
+    "decode_png_b64",
+    "encode_png_b64",
+]
