@@ -13,7 +13,7 @@ import numpy.typing as npt
 
 from companion.core.grid import from_north_up
 from companion.core.sitemap import World, load_world
-from companion.planning.bound import DEFAULT_K, LowerBound, avoided_share, lower_bound
+from companion.planning.bound import BOUND_K, LowerBound, avoided_share, lower_bound
 from companion.planning.costmap import (
     CostMapConfig,
     PlanningMap,
@@ -154,7 +154,7 @@ def evaluate(
     goal: tuple[float, float],
     planner: str,
     max_time_s: float = 400.0,
-    k: float = DEFAULT_K,
+    k: float = BOUND_K,
     dwa: Flight | None = None,
     config: PlannerConfig | None = None,
 ) -> PlanReport:

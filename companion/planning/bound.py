@@ -25,7 +25,9 @@ from companion.planning.global_planner import search_from
 
 Array = npt.NDArray[np.float64]
 
-DEFAULT_K = 10.0
+BOUND_K = 10.0
+"""The bound's k: a metre over unreliable ground costs 1 + 10 (the issue's definition of
+the bound, a scoring rule; the planner's own k is ``defaults.SEMANTIC_K``, 20)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ def lower_bound(
     obstacles: npt.NDArray[np.bool_],
     start_ne_m: tuple[float, float],
     goal_ne_m: tuple[float, float],
-    k: float = DEFAULT_K,
+    k: float = BOUND_K,
 ) -> LowerBound:
     """The minimum-cost path from start to goal (metres) over ``unreliable`` (grid order,
     row 0 south), impassable ``obstacles``; see the module docstring."""

@@ -53,7 +53,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.global_planner import CostToGo, GlobalConfig
+from companion.planning.defaults import PLANNER_CRUISE_M_S, SEMANTIC_K
+from companion.planning.global_planner import CostToGo
 
 if TYPE_CHECKING:  # only types: dwa imports this module at run time
     from companion.planning.dwa import DwaConfig, DwaState, Rollouts
@@ -221,13 +222,12 @@ def exposure_weight(k: float, max_speed_m_s: float) -> float:
     return k * max_speed_m_s
 
 
-# k = GlobalConfig.cost_weight (20), v_max = DwaConfig.max_speed_m_s (4 m/s): 80. A
-# DwaConfig without explicit weights derives it from its own max_speed_m_s, and
-# PlannerConfig from its global planner's k (:func:`objective_weights`).
-DEFAULT_K = GlobalConfig().cost_weight
+# k = SEMANTIC_K (20), v_max = PLANNER_CRUISE_M_S (4 m/s): 80. A DwaConfig without
+# explicit weights derives it from its own max_speed_m_s, and PlannerConfig from its
+# global planner's k (:func:`objective_weights`).
 PROGRESS_WEIGHTS = CriticWeights(
     progress=1.0,
-    exposure=exposure_weight(DEFAULT_K, 4.0),
+    exposure=exposure_weight(SEMANTIC_K, PLANNER_CRUISE_M_S),
     heading=2.0,
     clearance=2.0,
     speed=1.0,
@@ -241,7 +241,7 @@ OBJECTIVES: Mapping[str, CriticWeights] = MappingProxyType(
 """The named objectives: ``progress`` (default) and the paper's literal ``paper``."""
 
 
-def objective_weights(objective: str, max_speed_m_s: float, k: float = DEFAULT_K) -> CriticWeights:
+def objective_weights(objective: str, max_speed_m_s: float, k: float = SEMANTIC_K) -> CriticWeights:
     """The objective's weights for a vehicle of this cruise speed (m/s) and a global
     planner of this k: ``progress`` prices exposure at k * v_max."""
     base = OBJECTIVES[objective]

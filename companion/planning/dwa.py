@@ -31,6 +31,7 @@ from companion.errors import ConfigError
 from companion.planning import critics as critic_mod
 from companion.planning.costmap import PlanningMap, sample_clearance_cost
 from companion.planning.critics import OBJECTIVES, CriticInputs, CriticWeights, objective_weights
+from companion.planning.defaults import PLANNER_CRUISE_M_S, SEMANTIC_K
 from companion.planning.global_planner import CostToGo
 
 Array = npt.NDArray[np.float64]
@@ -60,7 +61,7 @@ class DwaConfig:
             off the map counts as (above the costliest ground, 1).
     """
 
-    max_speed_m_s: float = 4.0
+    max_speed_m_s: float = PLANNER_CRUISE_M_S
     min_speed_m_s: float = 0.0
     max_yawrate_rad_s: float = math.radians(60.0)
     max_accel_m_s2: float = 2.0
@@ -77,7 +78,7 @@ class DwaConfig:
     top_k: int = 5
     lookahead_m: float = 60.0
     lookahead_step_m: float = 2.0
-    lookahead_k: float = 20.0
+    lookahead_k: float = SEMANTIC_K
     lookahead_blocked_cost: float = 2.0
 
     def __post_init__(self) -> None:

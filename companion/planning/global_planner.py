@@ -33,6 +33,7 @@ from skimage.graph import MCP_Geometric
 
 from companion.errors import ConfigError
 from companion.planning.costmap import GridSpec, PlanningMap
+from companion.planning.defaults import SEMANTIC_K
 
 Array = npt.NDArray[np.float64]
 
@@ -54,7 +55,7 @@ class GlobalConfig:
         cells) costs (1 + penalty s) times more per metre (:func:`coarsen`).
     """
 
-    cost_weight: float = 20.0
+    cost_weight: float = SEMANTIC_K
     cell_m: float = 1.0
     max_cells: int = 40_000
     replan_change: float = 0.02

@@ -35,7 +35,7 @@ from companion.core.camera_model import CameraModel, Pose, ground_intersections
 from companion.core.sitemap import World
 from companion.perception.gate import GateWeights
 from companion.perception.pipeline import PerceptionConfig, PerceptionState, perceive
-from companion.planning.bound import DEFAULT_K, LowerBound, lower_bound
+from companion.planning.bound import BOUND_K, LowerBound, lower_bound
 from companion.planning.costmap import (
     CostMapConfig,
     PlanningMap,
@@ -479,5 +479,5 @@ def flight_bound(
 
     unreliable = np.asarray(from_north_up(world.unreliable_mask()), bool)
     return lower_bound(
-        world.grid, unreliable, np.zeros_like(unreliable), start_ne_m, goal_ne_m, DEFAULT_K
+        world.grid, unreliable, np.zeros_like(unreliable), start_ne_m, goal_ne_m, BOUND_K
     )
