@@ -7,13 +7,10 @@ from companion.errors import ConfigError
 from companion.planning import planner as planner_mod
 from companion.planning.costmap import sample
 from companion.planning.dwa import DwaState
-from companion.planning.planner import (
-    PlannerConfig,
-    PlannerInputs,
-    PlannerState,
-    RecoveryConfig,
-    step,
-)
+from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
+from companion.planning.recovery import BackOff, RecoveryState
+from companion.planning.recovery_config import RecoveryConfig
+from companion.planning.recovery_geometry import detour_point, line_blocked
 from simtools.simulate import fly
 from tests.companion.planning.helpers import band_map, make_map
 
@@ -82,7 +79,7 @@ def _hold(
 
 
 def _first_time(outs, level: int) -> float:
-    return next(i for i, o in enumerate(outs) if o.state.recovery_level == level) * 0.1
+    return next(i for i, o in enumerate(outs) if o.state.recovery.level == level) * 0.1
 
 
 def test_stuck_detector_climbs_the_levels_then_backs_off():
@@ -96,7 +93,7 @@ def test_stuck_detector_climbs_the_levels_then_backs_off():
     back = [o for o in outs if o.recovery_level == 3]
     assert back and all(o.stuck and o.recovery == "back-off" for o in back)
     assert not any(o.stuck for o in outs if o.recovery_level < 3)
-    assert outs[-1].state.recoveries == 1 and outs[-1].state.back_offs == 1
+    assert outs[-1].state.recovery.recoveries == 1 and outs[-1].state.recovery.back_offs == 1
 
 
 def test_level_3_backs_off_along_the_trail_then_commits_again():
@@ -107,15 +104,15 @@ def test_level_3_backs_off_along_the_trail_then_commits_again():
     cfg = PlannerConfig()
     rec = cfg.recovery
     trail = tuple((0.5 * k, 2.0 + 2.0 * k, 50.0) for k in range(5))  # north 2..10 m
-    state = PlannerState(recovery_level=2, best_togo_s=-10.0, trail=trail)
+    state = PlannerState(recovery=RecoveryState(level=2, best_togo_s=-10.0, trail=trail))
     limit_s = rec.stuck_after_s + np.pi / cfg.dwa.max_yawrate_rad_s
     outs = _hold("semantic-dwa", limit_s + 0.5, state=state)
-    assert outs[0].state.recovery_level == 3
-    assert outs[0].state.back_off_to == (4.0, 50.0)
+    assert outs[0].state.recovery.level == 3
+    assert outs[0].state.recovery.back_off == BackOff((4.0, 50.0), 0.0)
     assert outs[1].recovery_level == 3 and outs[1].stuck
     assert outs[1].target_ne_m == (4.0, 50.0)
-    assert outs[-1].state.recovery_level == 2 and not outs[-1].stuck
-    back_to_2 = next(i for i, o in enumerate(outs[1:], 1) if o.state.recovery_level == 2)
+    assert outs[-1].state.recovery.level == 2 and not outs[-1].stuck
+    back_to_2 = next(i for i, o in enumerate(outs[1:], 1) if o.state.recovery.level == 2)
     assert back_to_2 * 0.1 == pytest.approx(limit_s, abs=0.25)
 
 
@@ -123,7 +120,7 @@ def test_hierarchical_goes_straight_to_level_2():
     stuck_s = PlannerConfig().recovery.stuck_after_s
     outs = _hold("hierarchical", stuck_s + 1.0)
     assert _first_time(outs, 2) == pytest.approx(stuck_s, abs=0.25)
-    assert not any(o.state.recovery_level == 1 for o in outs)
+    assert not any(o.state.recovery.level == 1 for o in outs)
 
 
 def test_a_stall_is_detected_while_the_map_keeps_changing():
@@ -145,9 +142,9 @@ def test_a_recovery_ends_past_the_costly_ground_only():
     cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False)
 
     def next_level(north: float) -> int:
-        state = PlannerState(recovery_level=2, recovery_entry_togo=1e6, best_togo_s=10.0)
+        state = PlannerState(recovery=RecoveryState(level=2, entry_togo=1e6, best_togo_s=10.0))
         inputs = PlannerInputs(DwaState(north, 30.0, 0.0, 4.0), pmap, (90.0, 30.0), 10.0)
-        return step(state, inputs, cfg).state.recovery_level
+        return step(state, inputs, cfg).state.recovery.level
 
     assert next_level(50.0) == 2  # inside the band
     assert next_level(42.0) == 2  # just before it: the crossing is next on the path
@@ -181,16 +178,16 @@ def test_a_detour_follows_the_wall_and_comes_into_view_of_the_goal():
     pmap = _wall_map(30.0)
     rec = RecoveryConfig(global_path=False)
     here, goal = (47.0, 40.0), (90.0, 40.0)  # against the wall's middle, the goal behind it
-    assert planner_mod.line_blocked(pmap, here, goal)
-    left = planner_mod.detour_point(pmap, here, goal, 1, rec)
-    right = planner_mod.detour_point(pmap, here, goal, -1, rec)
+    assert line_blocked(pmap, here, goal)
+    left = detour_point(pmap, here, goal, 1, rec)
+    right = detour_point(pmap, here, goal, -1, rec)
     assert left is not None and right is not None
     # Along the wall, each to its own side (left of the goal's bearing is west).
     assert left[1] < here[1] - 8.0 and right[1] > here[1] + 8.0
     assert abs(left[0] - here[0]) < 2.0 and abs(right[0] - here[0]) < 2.0
     # Past the wall's end the next detour turns toward the goal, which it then sees.
-    beyond = planner_mod.detour_point(pmap, (46.0, 22.0), goal, 1, rec)
-    assert beyond is not None and not planner_mod.line_blocked(pmap, beyond, goal)
+    beyond = detour_point(pmap, (46.0, 22.0), goal, 1, rec)
+    assert beyond is not None and not line_blocked(pmap, beyond, goal)
 
 
 @pytest.mark.parametrize(("width_m", "depth_m"), [(30.0, 0.0), (40.0, 0.0), (20.0, 8.0)])
@@ -214,19 +211,22 @@ def test_no_detour_without_an_obstacle_across_the_line():
     # level 3 again and again, and every back-off follows the trail.
     rec = RecoveryConfig(global_path=False)
     trail = tuple((0.5 * k, 2.0 + 2.0 * k, 50.0) for k in range(5))
-    state = PlannerState(trail=trail)
+    state = PlannerState(recovery=RecoveryState(trail=trail))
     outs = _hold("semantic-dwa", 40.0, maps=[band_map((12.0, 30.0))], state=state, recovery=rec)
-    assert max(o.state.recovery_back_offs for o in outs) >= 2
-    assert all(o.state.detours == 0 and not o.state.detouring for o in outs)
+    assert max(o.state.recovery.recovery_back_offs for o in outs) >= 2
+    assert all(o.state.recovery.detours == 0 for o in outs)
+    assert not any(o.state.recovery.back_off and o.state.recovery.back_off.detour for o in outs)
 
 
 def test_with_a_global_path_there_are_no_detours():
     pmap = _wall_map(30.0)
     rec = RecoveryConfig()
-    state = PlannerState(trail=tuple((0.5 * k, 40.0 + 0.2 * k, 50.0) for k in range(5)))
+    state = PlannerState(
+        recovery=RecoveryState(trail=tuple((0.5 * k, 40.0 + 0.2 * k, 50.0) for k in range(5)))
+    )
     for kind in ("semantic-dwa", "hierarchical"):
         outs = _hold(kind, 40.0, maps=[pmap], state=state, recovery=rec)
-        assert all(o.state.detours == 0 for o in outs), kind
+        assert all(o.state.recovery.detours == 0 for o in outs), kind
 
 
 def test_a_recovery_config_rejects_senseless_detours():
@@ -256,10 +256,10 @@ def test_a_spin_that_never_lines_up_does_not_hide_a_stall():
 
 def test_a_goal_inside_an_obstacle_starts_no_detour():
     pmap = _wall_map(30.0)
-    assert planner_mod.line_blocked(pmap, (47.0, 40.0), (90.0, 40.0))
+    assert line_blocked(pmap, (47.0, 40.0), (90.0, 40.0))
     # The goal on the wall itself: every line to it is blocked, no way round reaches it.
-    assert not planner_mod.line_blocked(pmap, (47.0, 40.0), (50.0, 46.0))
-    assert not planner_mod.line_blocked(pmap, (30.0, 40.0), (50.0, 46.0), margin_m=2.0)
+    assert not line_blocked(pmap, (47.0, 40.0), (50.0, 46.0))
+    assert not line_blocked(pmap, (30.0, 40.0), (50.0, 46.0), margin_m=2.0)
 
 
 @pytest.mark.parametrize(("done", "detour"), [(0, True), (16, False)])
@@ -270,16 +270,19 @@ def test_detours_stop_after_both_sides_were_tried(done: int, detour: bool):
     assert 2 * rec.detours_max == 16
     trail = tuple((0.5 * k, 30.0 + 2.0 * k, 40.0) for k in range(5))
     state = PlannerState(
-        recovery_level=2, best_togo_s=-10.0, trail=trail, recovery_back_offs=1, detours=done
+        recovery=RecoveryState(
+            level=2, best_togo_s=-10.0, trail=trail, recovery_back_offs=1, detours=done
+        )
     )
     cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False, recovery=rec)
     inputs = PlannerInputs(DwaState(47.0, 40.0, 0.0, 0.0), _wall_map(30.0), (90.0, 40.0), 0.0)
     out = step(state, inputs, cfg)
-    assert out.state.recovery_level == 3
-    assert out.state.detouring is detour
-    assert out.state.detours == done + detour
+    back_off = out.state.recovery.back_off
+    assert out.state.recovery.level == 3 and back_off is not None
+    assert back_off.detour is detour
+    assert out.state.recovery.detours == done + detour
     if not detour:
-        assert out.state.back_off_to == (38.0, 40.0)  # the trail point 5 m+ behind
+        assert back_off.to_ne_m == (38.0, 40.0)  # the trail point 5 m+ behind
 
 
 def test_a_hover_whose_commands_jitter_is_a_dawdle(monkeypatch: pytest.MonkeyPatch):
@@ -305,7 +308,7 @@ def test_a_hover_whose_commands_jitter_is_a_dawdle(monkeypatch: pytest.MonkeyPat
         vehicle = DwaState(10.0 + 0.1 * now, 50.0, 0.0, 0.1)
         out = step(state, PlannerInputs(vehicle, make_map(100.0, 0.5), (90.0, 50.0), now), cfg)
         state = out.state
-        if state.recovery_level and started is None:
+        if state.recovery.level and started is None:
             started = now
     assert started is not None, "the jittering hover never started a recovery"
     assert started == pytest.approx(rec.slow_after_s, abs=0.25)
@@ -318,9 +321,8 @@ def test_a_back_off_from_a_standstill_turns_at_the_full_rate():
     # that slows as the heading nears (it never left an edge it was pressed against).
     cfg = PlannerConfig(kind="semantic-dwa", adapt_budget=False)
     dwa = cfg.local
-    state = PlannerState(
-        recovery_level=3, back_off_to=(0.0, 50.0), back_off_since_s=0.0, best_togo_s=0.0
-    )
+    back_off = BackOff((0.0, 50.0), 0.0)
+    state = PlannerState(recovery=RecoveryState(level=3, back_off=back_off))
     yawrate = 0.0
     rates = []
     for k in range(10):
@@ -341,18 +343,18 @@ def test_a_back_off_behind_a_stopped_vehicle_is_reached_in_time():
     # allows for that turn (stuck_after_s alone was 4 s: it timed out short of the point).
     cfg = PlannerConfig(kind="dwa", adapt_budget=False)
     point = (5.0, 50.0)
-    state = PlannerState(recovery_level=3, back_off_to=point, back_off_since_s=0.0, best_togo_s=0.0)
+    state = PlannerState(recovery=RecoveryState(level=3, back_off=BackOff(point, 0.0)))
     n, e, yaw, v, w = 10.0, 50.0, 0.0, 0.0, 0.0
     pmap = make_map(100.0, 0.5)
     for k in range(200):
         inputs = PlannerInputs(DwaState(n, e, yaw, v, w), pmap, (90.0, 50.0), 0.1 * k)
         out = step(state, inputs, cfg)
         state = out.state
-        if state.recovery_level != 3:
+        if state.recovery.level != 3:
             break
         # The vehicle flies the command exactly (a unicycle), as the mock's limits allow.
         v, w = out.decision.speed_m_s, out.decision.yawrate_rad_s
         yaw += w * 0.1
         n, e = n + v * 0.1 * np.cos(yaw), e + v * 0.1 * np.sin(yaw)
-    assert state.recovery_level == 2, "level 3 never ended"
+    assert state.recovery.level == 2, "level 3 never ended"
     assert np.hypot(n - point[0], e - point[1]) < 1.5, ((n, e), 0.1 * k)
