@@ -14,9 +14,9 @@ search runs on blocks of ``cell_m`` (mean cost; impassable when all its
 cells are obstacle, :func:`coarsen`), so that a
 replan on a 400 m map stays within 20 ms (``bench/bench_global_planner.py``).
 
-Replanning is needed only when the map changes (the field covers the whole
-map, so the vehicle moving never invalidates it): :func:`should_replan`
-compares :func:`companion.planning.costmap.map_changed_fraction` with a share.
+Replanning is needed only when the target or the map changes (the field covers
+the whole map, so the vehicle moving never invalidates it); when is decided in
+:mod:`companion.planning.replan`.
 """
 
 from __future__ import annotations
@@ -45,8 +45,14 @@ class GlobalConfig:
     cell_m: the finest search cell, metres (rounded to a multiple of the map's cells).
     max_cells: coarser cells where the map would otherwise have more search cells
         than this (keeps a replan on a 400 m map at 0.5 m within 20 ms: 200 x 200).
-    replan_change: replan when this share (0..1) of the map's cells changed.
-    replan_period_s: also replan this often, seconds (None: only on change).
+    corridor_ahead_m, corridor_half_width_m: replan on a map in which a cell within
+        ``corridor_half_width_m`` of the path's next ``corridor_ahead_m`` changed,
+        metres (:mod:`companion.planning.replan`).
+    change_tolerance: a cell changed when its cost moved by more than this (0..1) or
+        its obstacle flag flipped.
+    replan_period_s: and replan at least this often, seconds, on a map that differs in
+        any cell from the one planned on (on the same map a search would make the
+        same field again).
     lookahead_m: how far along the path the heading critic's target lies, metres.
     cost_margin_m: each cell's cost is raised to the highest within this distance,
         metres, before the search, so that the path and the field keep this far off
@@ -58,8 +64,10 @@ class GlobalConfig:
     cost_weight: float = SEMANTIC_K
     cell_m: float = 1.0
     max_cells: int = 40_000
-    replan_change: float = 0.02
-    replan_period_s: float | None = None
+    corridor_ahead_m: float = 40.0
+    corridor_half_width_m: float = 5.0
+    change_tolerance: float = 0.05
+    replan_period_s: float = 2.0
     lookahead_m: float = 8.0
     cost_margin_m: float = 0.0
     partial_penalty: float = 10.0
@@ -71,10 +79,12 @@ class GlobalConfig:
             raise ConfigError("global.cost_weight", "must be >= 0")
         if not self.cell_m > 0 or not self.lookahead_m > 0:
             raise ConfigError("global.cell_m/lookahead_m", "must be > 0")
-        if self.replan_period_s is not None and not self.replan_period_s > 0:
-            raise ConfigError("global.replan_period_s", "must be > 0 or None")
-        if not 0 < self.replan_change <= 1:
-            raise ConfigError("global.replan_change", "must be in (0, 1]")
+        if not self.replan_period_s > 0:
+            raise ConfigError("global.replan_period_s", "must be > 0")
+        if not self.corridor_ahead_m > 0 or self.corridor_half_width_m < 0:
+            raise ConfigError("global.corridor_ahead_m/half_width_m", "must be > 0 / >= 0")
+        if not 0 <= self.change_tolerance < 1:
+            raise ConfigError("global.change_tolerance", "must be in [0, 1)")
         if self.cost_margin_m < 0:
             raise ConfigError("global.cost_margin_m", "must be >= 0")
 
@@ -254,13 +264,10 @@ def plan_path(
     return path_from(ctg, start_ne_m), ctg
 
 
-def lookahead_point(
-    path: GlobalPath, here_ne_m: tuple[float, float], lookahead_m: float
-) -> tuple[float, float]:
-    """The point ``lookahead_m`` along the path past the point nearest to ``here``."""
+def _along(path: GlobalPath, here_ne_m: tuple[float, float]) -> tuple[Array, float]:
+    """The distance along the path of each vertex (metres, from the start) and of the
+    path point nearest to ``here``."""
     pts = path.waypoints_ne_m
-    if len(pts) == 1:
-        return float(pts[0, 0]), float(pts[0, 1])
     a, b = pts[:-1], pts[1:]
     ab = b - a
     seg_len = np.hypot(ab[:, 0], ab[:, 1])
@@ -270,19 +277,31 @@ def lookahead_point(
     k = int(np.argmin(((proj - p) ** 2).sum(axis=1)))
     # Distance along the path of every vertex, then one interpolation: no Python loop.
     along = np.concatenate([[0.0], np.cumsum(seg_len)])
-    s = min(along[k] + t[k] * seg_len[k] + lookahead_m, along[-1])
+    return along, float(along[k] + t[k] * seg_len[k])
+
+
+def lookahead_point(
+    path: GlobalPath, here_ne_m: tuple[float, float], lookahead_m: float
+) -> tuple[float, float]:
+    """The point ``lookahead_m`` along the path past the point nearest to ``here``."""
+    pts = path.waypoints_ne_m
+    if len(pts) == 1:
+        return float(pts[0, 0]), float(pts[0, 1])
+    along, s_here = _along(path, here_ne_m)
+    s = min(s_here + lookahead_m, along[-1])
     n = float(np.interp(s, along, pts[:, 0]))
     e = float(np.interp(s, along, pts[:, 1]))
     return n, e
 
 
-def should_replan(
-    last_plan_s: float | None, now_s: float, changed_fraction: float, cfg: GlobalConfig
-) -> bool:
-    """Replan when there is no plan, when more than ``replan_change`` of the map changed
-    since the last plan, or (if set) when ``replan_period_s`` has passed."""
-    if last_plan_s is None:
-        return True
-    if changed_fraction > cfg.replan_change:
-        return True
-    return cfg.replan_period_s is not None and now_s - last_plan_s >= cfg.replan_period_s
+def path_ahead(path: GlobalPath, here_ne_m: tuple[float, float], ahead_m: float) -> Array:
+    """The path's next ``ahead_m`` metres from the point nearest to ``here``, as a
+    polyline (M, 2 north/east, metres): that point, the vertices within, the end."""
+    pts = path.waypoints_ne_m
+    if len(pts) == 1:
+        return np.asarray(pts, dtype=np.float64)
+    along, s0 = _along(path, here_ne_m)
+    s1 = min(s0 + ahead_m, float(along[-1]))
+    inner = (along > s0) & (along < s1)
+    s = np.concatenate([[s0], along[inner], [s1]])
+    return np.column_stack([np.interp(s, along, pts[:, 0]), np.interp(s, along, pts[:, 1])])

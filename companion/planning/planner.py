@@ -14,12 +14,16 @@ straight rays over the known map past each rollout's end, no search); the
 variant that recovers along a global path keeps plain distance.
 
 :func:`step` is one cycle, ``(state, inputs, config) -> output`` (the output
-carries the next state), in five steps, each its own function:
+carries the next state), in six steps, each its own function:
 
+0. :func:`_retarget` – a goal that moved is a new target: the field made for the
+   old one is dropped and the recovery starts afresh
+   (:func:`companion.planning.recovery.retarget`), so that nothing steers to the
+   old target;
 1. :func:`_global_plan` – the global field and path: a search when there is no
-   field yet or when the map changed by more than the configured share since the
-   last plan (``map_changed_fraction``, computed here against the map the plan was
-   made on), else a traceback from here (no search);
+   field, on a new target, when the map changed in the corridor ahead, or
+   periodically (:mod:`companion.planning.replan`), else a traceback from here
+   off the kept field (no search);
 2. :func:`_target` – where the local planner heads: the goal, the path's lookahead
    point, or a back-off point;
 3. :func:`_decide` – the local planner (:func:`companion.planning.dwa.plan`) with
@@ -53,7 +57,6 @@ from companion.planning.global_planner import (
     lookahead_point,
     path_from,
     plan_path,
-    should_replan,
 )
 from companion.planning.recovery import (
     LEVELS,
@@ -63,8 +66,10 @@ from companion.planning.recovery import (
     back_off_target,
     commit_level,
     local_config,
+    retarget,
 )
 from companion.planning.recovery_config import RecoveryConfig as RecoveryConfig  # re-exported
+from companion.planning.replan import replan_reason
 from companion.planning.spin import turn_in_place
 
 KINDS = ("dwa", "semantic-dwa", "hierarchical")
@@ -79,12 +84,16 @@ class PlannerConfig:
     deadline_s: float = 0.05
     adapt_budget: bool = True
     goal_tolerance_m: float = 2.0
+    # A goal farther than this (metres) from the one aimed at is a new target (_retarget).
+    retarget_m: float = 0.5
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ConfigError("planner.kind", f"must be one of {', '.join(KINDS)}")
         if not self.deadline_s > 0:
             raise ConfigError("planner.deadline_s", "must be > 0")
+        if not self.retarget_m > 0:
+            raise ConfigError("planner.retarget_m", "must be > 0")
 
     @property
     def local(self) -> DwaConfig:
@@ -119,12 +128,15 @@ class PlannerConfig:
 class PlannerState:
     """What carries over between cycles.
 
-    ``path``/``field``/``planned_on``/``last_plan_s``: the last global path and
-    search, the map it was made on and when (s; None: never). ``samples``: the
+    ``goal_ne_m``: the target the field and the recovery aim at (metres; None
+    before the first cycle). ``path``/``field``/``planned_on``/``last_plan_s``: the
+    last global path and search, the map it was made on and when (s; None:
+    never). ``samples``: the
     local planner's sample count (None: the configured one). ``recovery``: the
     recovery's state (:class:`companion.planning.recovery.RecoveryState`).
     """
 
+    goal_ne_m: tuple[float, float] | None = None
     path: GlobalPath | None = None
     field: CostToGo | None = None
     planned_on: PlanningMap | None = None
@@ -154,6 +166,8 @@ class PlannerOutput:
     """One cycle's decision and the next state.
 
     ``cycle_s`` times the local planner only, ``global_s`` the global part;
+    ``replan_reason`` why this cycle searched anew (:data:`replan.REASONS`; "" when
+    it did not, ``replanned`` False);
     ``map_changed_fraction`` is the share of cells changed since the last plan (1 before
     the first; on a replan, the change that triggered it);
     ``togo`` the to-go measure now; ``recovery_level`` the level this cycle flew
@@ -176,6 +190,7 @@ class PlannerOutput:
     recovery_level: int = 0
     recovery: str = ""
     stuck: bool = False
+    replan_reason: str = ""
 
 
 RECOVERIES = LEVELS
@@ -190,8 +205,12 @@ class _GlobalStep:
     field: CostToGo | None
     planned_on: PlanningMap | None
     last_plan_s: float | None
-    replanned: bool
+    reason: str
     changed: float
+
+    @property
+    def replanned(self) -> bool:
+        return self.reason != ""
 
 
 def step(
@@ -209,9 +228,10 @@ def step(
     v = inputs.vehicle
     here = (v.north_m, v.east_m)
     goal = inputs.goal_ne_m
+    state, retargeted = _retarget(state, goal, inputs.now_s, cfg)
     rec = state.recovery
     follows_path = cfg.kind == "hierarchical" or (rec.level >= 1 and cfg.recovery.global_path)
-    glob = _global_plan(state, inputs, cfg, follows_path)
+    glob = _global_plan(state, inputs, cfg, follows_path, retargeted)
     level = commit_level(rec.level, glob.path, here, inputs.pmap, cfg.recovery)
     active = glob.field if follows_path else None
     target = _target(glob.path, active, rec, level, here, goal, cfg)
@@ -268,25 +288,55 @@ def step(
         level,
         RECOVERIES[level],
         level == 3,
+        glob.reason,
     )
 
 
+def _retarget(
+    state: PlannerState, goal: tuple[float, float], now_s: float, cfg: PlannerConfig
+) -> tuple[PlannerState, bool]:
+    """Step 0: the state aimed at ``goal``, and whether that is a new target (the goal
+    moved more than ``retarget_m`` from the one aimed at). A new target drops the path
+    and field made for the old one (step 1 searches afresh where a path is followed)
+    and starts the recovery afresh: its level, back-off point and stall clock all
+    belonged to the old target."""
+    aimed = state.goal_ne_m
+    if aimed is not None and math.dist(aimed, goal) <= cfg.retarget_m:
+        return state, False
+    fresh = replace(state, goal_ne_m=goal)
+    if aimed is None:
+        return fresh, False
+    return replace(fresh, path=None, field=None, recovery=retarget(state.recovery, now_s)), True
+
+
 def _global_plan(
-    state: PlannerState, inputs: PlannerInputs, cfg: PlannerConfig, follows_path: bool
+    state: PlannerState,
+    inputs: PlannerInputs,
+    cfg: PlannerConfig,
+    follows_path: bool,
+    retargeted: bool,
 ) -> _GlobalStep:
-    """Step 1: a search when the path is followed and there is no field yet or the map
-    changed enough (``should_replan``); else a traceback from here off the kept field
-    (no search); a kind that follows no path this cycle keeps what it had."""
+    """Step 1: where a path is followed, a search when there is no field (a new target's
+    was dropped) or :func:`companion.planning.replan.replan_reason` says so; else a
+    traceback from here off the kept field (no search). A kind that follows no path
+    this cycle keeps what it had."""
     pmap, now = inputs.pmap, inputs.now_s
     here = (inputs.vehicle.north_m, inputs.vehicle.east_m)
-    changed = 1.0 if state.planned_on is None else map_changed_fraction(state.planned_on, pmap)
-    kept = _GlobalStep(state.path, state.field, state.planned_on, state.last_plan_s, False, changed)
+    planned_on, last_plan = state.planned_on, state.last_plan_s
+    changed = 1.0 if planned_on is None else map_changed_fraction(planned_on, pmap)
+    kept = _GlobalStep(state.path, state.field, planned_on, last_plan, "", changed)
     if not follows_path:
         return kept
-    if state.field is None or should_replan(state.last_plan_s, now, changed, cfg.global_search):
-        path, ctg = plan_path(pmap, here, inputs.goal_ne_m, cfg.global_search)
-        return _GlobalStep(path, ctg, pmap, now, True, changed)
-    return replace(kept, path=path_from(state.field, here))
+    path = None
+    if state.field is None or planned_on is None or last_plan is None:
+        reason: str | None = "target" if retargeted else "no-field"
+    else:
+        path = path_from(state.field, here)
+        reason = replan_reason(planned_on, last_plan, path, pmap, here, now, cfg.global_search)
+    if reason is None:
+        return replace(kept, path=path)
+    path, ctg = plan_path(pmap, here, inputs.goal_ne_m, cfg.global_search)
+    return _GlobalStep(path, ctg, pmap, now, reason, changed)
 
 
 def _target(

@@ -1,4 +1,4 @@
-"""The compiled global search, its field, replanning on change, and the lower bound."""
+"""The compiled global search, its field, the map-change share, and the lower bound."""
 
 from __future__ import annotations
 
@@ -17,15 +17,13 @@ from companion.planning.costmap import (
     planning_map_from_cost,
 )
 from companion.planning.costs import get_profile
-from companion.planning.dwa import DwaState
 from companion.planning.global_planner import (
     GlobalConfig,
     lookahead_point,
     path_from,
     plan_path,
-    should_replan,
 )
-from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step
+from companion.planning.planner import PlannerConfig
 from simtools.simulate import fly
 from tests.companion.planning.helpers import band_map, make_map
 
@@ -69,35 +67,14 @@ def test_lookahead_point_walks_along_the_path():
     assert n == pytest.approx(10.0, abs=1.0) and e == pytest.approx(18.0, abs=1.0)
 
 
-def test_map_changed_fraction_and_replanning_on_a_share():
+def test_map_changed_fraction_counts_cells_beyond_the_tolerance():
     a = make_map(60.0, 0.5)
     cost = np.array(a.cost)
-    cost[:12, :] = 1.0  # 10 % of the cells
+    cost[:12, :] = 1.0  # 12 of 120 rows: 10 % of the cells
+    cost[12:24, :] += 0.04  # within the tolerance (0.05): not a change
     b = replace(a, cost=cost)
     assert map_changed_fraction(a, a) == 0.0
     assert map_changed_fraction(a, b) == pytest.approx(0.1)
-    cfg = GlobalConfig(replan_change=0.05)
-    assert should_replan(None, 0.0, 0.0, cfg)
-    assert not should_replan(0.0, 100.0, 0.04, cfg)  # no period by default
-    assert should_replan(0.0, 0.1, 0.1, cfg)
-
-
-def test_planner_replans_only_when_the_map_changed_enough():
-    a = make_map(60.0, 0.5)
-    cfg = PlannerConfig(kind="hierarchical")
-    v = DwaState(10, 10, 0.0, 1.0)
-    out = step(PlannerState(), PlannerInputs(v, a, (50, 50), 0.0), cfg)
-    assert out.replanned
-    out2 = step(out.state, PlannerInputs(v, a, (50, 50), 5.0), cfg)
-    assert not out2.replanned and out2.map_changed_fraction == 0.0
-    small = np.array(a.cost)
-    small[:1, :] = 1.0  # under 2 %
-    out3 = step(out2.state, PlannerInputs(v, replace(a, cost=small), (50, 50), 6.0), cfg)
-    assert not out3.replanned and 0 < out3.map_changed_fraction < 0.02
-    big = np.array(a.cost)
-    big[:20, :] = 1.0
-    out4 = step(out3.state, PlannerInputs(v, replace(a, cost=big), (50, 50), 7.0), cfg)
-    assert out4.replanned and out4.map_changed_fraction > 0.02  # what triggered it
 
 
 def test_lower_bound_takes_the_gap_and_prices_unreliable_ground():

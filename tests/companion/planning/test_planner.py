@@ -124,14 +124,13 @@ def test_hierarchical_goes_straight_to_level_2():
 
 
 def test_a_stall_is_detected_while_the_map_keeps_changing():
-    # Two maps that differ in 4 % of their cells: every cycle replans, yet the vehicle
-    # that does not move is found stuck after stuck_after_s.
+    # Two maps that differ across the path ahead (north 20-24 m): every cycle replans,
+    # yet the vehicle that does not move is found stuck after stuck_after_s.
     a = make_map(100.0, 0.5)
-    b = make_map(100.0, 0.5, high=(slice(0, 8), slice(0, 200)), high_cost=0.9)
+    b = make_map(100.0, 0.5, high=(slice(40, 48), slice(0, 200)), high_cost=0.9)
     stuck_s = PlannerConfig().recovery.stuck_after_s
     outs = _hold("hierarchical", stuck_s + 1.0, maps=[a, b])
-    assert all(o.replanned for o in outs[1:])
-    assert all(o.map_changed_fraction > 0.02 for o in outs)  # what triggered each replan
+    assert all(o.replan_reason == "corridor" for o in outs[1:])
     assert _first_time(outs, 2) == pytest.approx(stuck_s, abs=0.25)
 
 
