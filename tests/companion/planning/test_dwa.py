@@ -23,14 +23,12 @@ from simtools.simulate import fly
 from tests.companion.planning.helpers import band_map, make_map
 
 CFG = DwaConfig(samples=300)
-GOLDEN = {
-    "admissible": 1000,
-    "index": 950,
-    "speed": 1.7,
-    "yawrate": -0.10943951023931953,
-    "objective": 17.84161174890763,
-    "exposure": 17.867661714553833,
-}
+# The limits the tests below check against, from DwaConfig's documented defaults: a
+# period of 0.1 s, 2 m/s^2, 120 deg/s^2, 4 m/s and 60 deg/s.
+DV_M_S = 2.0 * 0.1
+DW_RAD_S = math.radians(120.0) * 0.1
+MAX_SPEED_M_S = 4.0
+MAX_YAWRATE_RAD_S = math.radians(60.0)
 
 
 def test_window_respects_acceleration_limits():
@@ -48,12 +46,14 @@ def test_commands_respect_dynamic_limits(speed, yawrate, yaw):
     pmap = make_map(60.0, 1.0)
     state = DwaState(30, 30, yaw, speed, yawrate)
     d = plan(state, pmap, (55, 55), CFG)
-    assert abs(d.speed_m_s - speed) <= CFG.max_accel_m_s2 * CFG.dt_s + 1e-9 or d.reason
-    assert abs(d.yawrate_rad_s - yawrate) <= CFG.max_yaw_accel_rad_s2 * CFG.dt_s + 1e-9 or (
-        d.reason
-    )
-    assert 0 <= d.speed_m_s <= CFG.max_speed_m_s
-    assert abs(d.yawrate_rad_s) <= CFG.max_yawrate_rad_s + 1e-12
+    # An open map and rollouts of at most 12 m from its middle: something is always
+    # admissible, so the command must lie in the window (a stop outside it would be
+    # the no-admissible-rollout rule, which this map never calls for).
+    assert d.reason is None, d.reason
+    assert abs(d.speed_m_s - speed) <= DV_M_S + 1e-9
+    assert abs(d.yawrate_rad_s - yawrate) <= DW_RAD_S + 1e-9
+    assert 0 <= d.speed_m_s <= MAX_SPEED_M_S
+    assert abs(d.yawrate_rad_s) <= MAX_YAWRATE_RAD_S + 1e-12
 
 
 @given(
@@ -104,24 +104,48 @@ def test_reaches_goal_in_an_empty_world():
 
 
 def test_golden_decision():
-    """Pinned: one state, one map, one decision (guards the objective and sampling).
+    """One state, one map, one decision, its values worked out by hand.
 
-    Re-recorded for the critic objective (progress + time-based exposure, issue 11):
-    the objective's value and its terms changed; the choice (index 950, 1.7 m/s,
-    turning right) is the same one the old a H + b D + c V - e C made. Pinned
-    without the lookahead (``lookahead_m=0``, the objective the values were recorded
-    with; the lookahead has its own tests below).
+    The vehicle at (20, 30) m, heading 80 deg (almost east), 1.5 m/s, 0.1 rad/s; the
+    goal due north at (55, 30). Its window: 1.3..1.7 m/s, 0.1 -/+ 12 deg/s. Within
+    its 3 s rollouts (at most 5.1 m, north at most 21.7 m) all ground costs 0.1 (the
+    costly block starts at north 25 m) and the obstacle (40, 22) lies 19 m off, beyond
+    the clearance cap (10 m): every sample is admissible, exposure is the same for all
+    (it prices time, not distance), clearance scores 0, so the best sample is the one
+    that closes on the goal and its bearing most: top speed, hardest right turn, a
+    corner of the window, sample 19 x 50 + 0 of the 20 x 50 grid. Without the
+    lookahead (``lookahead_m=0``; it has its own tests below).
     """
     pmap = make_map(60.0, 0.5, high=(slice(50, 70), slice(40, 80)), obstacles=[(40, 22, 2.0)])
     cfg = DwaConfig(lookahead_m=0.0)
-    d = plan(DwaState(20, 30, math.radians(80), 1.5, 0.1), pmap, (55, 30), cfg)
-    assert d.samples == 1000 and d.admissible == GOLDEN["admissible"]
-    assert d.chosen_index == GOLDEN["index"]
-    assert d.speed_m_s == pytest.approx(GOLDEN["speed"], abs=1e-9)
-    assert d.yawrate_rad_s == pytest.approx(GOLDEN["yawrate"], abs=1e-9)
-    assert d.best[0].objective == pytest.approx(GOLDEN["objective"], abs=1e-6)
-    assert set(d.best[0].scores) == {"progress", "exposure", "heading", "clearance", "speed"}
-    assert d.best[0].scores["exposure"] == pytest.approx(GOLDEN["exposure"], abs=1e-6)
+    state, goal = DwaState(20, 30, math.radians(80), 1.5, 0.1), (55.0, 30.0)
+    d = plan(state, pmap, goal, cfg)
+    v, w = 1.5 + DV_M_S, 0.1 - DW_RAD_S
+    assert d.samples == 1000 and d.admissible == 1000
+    assert d.chosen_index == 19 * 50 + 0
+    assert d.speed_m_s == pytest.approx(v, abs=1e-12)
+    assert d.yawrate_rad_s == pytest.approx(w, abs=1e-12)
+    # The rollout as PythonRobotics integrates it: yaw first, then the position.
+    k = np.arange(1, 31)
+    yaw = math.radians(80) + w * 0.1 * k
+    north = 20.0 + v * 0.1 * np.cumsum(np.cos(yaw))
+    east = 30.0 + v * 0.1 * np.cumsum(np.sin(yaw))
+    assert north.max() < 25.0  # never over the costly block: the premise above
+    # The critics by their definitions (module critics), weights 1, 80, 2, 2, 1.
+    progress = math.hypot(goal[0] - north[-1], goal[1] - east[-1]) - 35.0
+    exposure = 80.0 * sum(0.1 * math.exp(-0.2 * 0.1 * i) * 0.1 for i in range(1, 31))
+    off = math.atan2(goal[1] - east[-1], goal[0] - north[-1]) - yaw[-1]
+    heading = 2.0 * abs(math.atan2(math.sin(off), math.cos(off))) / math.pi
+    speed = 1.0 * (1.0 - v / 4.0)
+    scores = d.best[0].scores
+    assert set(scores) == {"progress", "exposure", "heading", "clearance", "speed"}
+    # rel 1e-6: the map stores cost 0.1 as a float32 (0.1 + 1.5e-9).
+    assert scores["exposure"] == pytest.approx(exposure, rel=1e-6)
+    assert scores["progress"] == pytest.approx(progress, abs=1e-9)
+    assert scores["heading"] == pytest.approx(heading, abs=1e-9)
+    assert scores["clearance"] == 0.0
+    assert scores["speed"] == pytest.approx(speed, abs=1e-12)
+    assert d.best[0].objective == pytest.approx(progress + exposure + heading + speed, rel=1e-6)
 
 
 def test_budget_adapts_sample_count():
