@@ -24,13 +24,13 @@ that no longer changed (2 keyframes in 3349 frames).
 
 from __future__ import annotations
 
-import math
-
-import cv2
 import numpy as np
+import numpy.typing as npt
 
 from companion.planning.costmap import PlanningMap
 from companion.planning.global_planner import GlobalConfig, GlobalPath, path_ahead
+
+Array = npt.NDArray[np.float64]
 
 REASONS = ("no-field", "target", "corridor", "period")
 """Why a cycle searched anew (``PlannerOutput.replan_reason``; "" when it did not)."""
@@ -51,26 +51,33 @@ def corridor_changed(
         return False
     if old.grid != new.grid:
         return True
-    g = new.grid
+    g, half = new.grid, cfg.corridor_half_width_m
     line = path_ahead(path, here_ne_m, cfg.corridor_ahead_m)
-    r = math.ceil(cfg.corridor_half_width_m / g.resolution_m)
-    ci, cj = g.continuous(line[:, 0], line[:, 1])  # cell centres at whole numbers
-    i0, i1 = max(0, math.floor(ci.min()) - r), min(g.rows, math.ceil(ci.max()) + r + 1)
-    j0, j1 = max(0, math.floor(cj.min()) - r), min(g.cols, math.ceil(cj.max()) + r + 1)
+    # The corridor's bounding box in cells; only changed cells in it are measured.
+    lo_i, lo_j, _ = g.cells(line[:, 0].min() - half, line[:, 1].min() - half)
+    hi_i, hi_j, _ = g.cells(line[:, 0].max() + half, line[:, 1].max() + half)
+    i0, i1 = max(0, int(lo_i)), min(g.rows, int(hi_i) + 1)
+    j0, j1 = max(0, int(lo_j)), min(g.cols, int(hi_j) + 1)
     if i0 >= i1 or j0 >= j1:
         return False  # the corridor lies off the map
     window = (slice(i0, i1), slice(j0, j1))
     moved = np.abs(old.cost[window] - new.cost[window]) > cfg.change_tolerance
-    changed = moved | (old.obstacles[window] != new.obstacles[window])
-    if not changed.any():
+    ci, cj = np.nonzero(moved | (old.obstacles[window] != new.obstacles[window]))
+    if len(ci) == 0:
         return False
-    # The corridor as a thick polyline over the window (cv2 points are column, row).
-    corridor = np.zeros(changed.shape, np.uint8)
-    pts = np.column_stack([cj - j0, ci - i0]).round().astype(np.int32)
-    cv2.polylines(corridor, [pts], False, 1, thickness=2 * r + 1)
-    for end in (pts[0], pts[-1]):
-        cv2.circle(corridor, (int(end[0]), int(end[1])), r, 1, -1)
-    return bool((changed & (corridor > 0)).any())
+    n, e = g.centre(ci + i0, cj + j0)
+    return bool((_distance_to_polyline(np.column_stack([n, e]), line) <= half).any())
+
+
+def _distance_to_polyline(points: Array, line: Array) -> Array:
+    """Each point's distance (metres) to a polyline (M >= 1 vertices), both (., 2)."""
+    if len(line) == 1:
+        return np.asarray(np.hypot(*(points - line[0]).T), dtype=np.float64)
+    a, ab = line[:-1], np.diff(line, axis=0)
+    rel = points[:, None, :] - a[None, :, :]
+    t = np.clip((rel * ab).sum(axis=2) / np.maximum((ab**2).sum(axis=1), 1e-12), 0.0, 1.0)
+    gap = rel - t[:, :, None] * ab[None, :, :]
+    return np.asarray(np.hypot(gap[..., 0], gap[..., 1]).min(axis=1), dtype=np.float64)
 
 
 def maps_differ(old: PlanningMap, new: PlanningMap) -> bool:

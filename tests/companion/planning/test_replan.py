@@ -3,7 +3,8 @@ the corridor ahead, and at least every period on a map that changed at all.
 
 The geometry is worked by hand: a straight path north along east 50 m from the
 vehicle at north 10 m; the corridor is the path's next 40 m (north 10-50) widened by
-5 m on each side (and round its two ends), on a 0.5 m grid.
+5 m on each side (and round its two ends), on a 0.5 m grid: a cell is in when its
+centre is within 5 m of that polyline.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ def _changed(pmap: PlanningMap, north_m: float, east_m: float, by: float = 0.5) 
     ("north_m", "east_m", "inside"),
     [
         (30.0, 53.0, True),  # 20 m ahead, 3 m beside the path
-        (30.0, 54.6, True),  # 4.6 m beside: within the 5 m
+        (30.0, 54.6, True),  # its cell's centre (east 54.75) 4.75 m beside: just in
+        (30.0, 55.1, False),  # its cell's centre 5.25 m beside: just out
         (30.0, 58.0, False),  # 8 m beside
         (48.0, 50.0, True),  # 38 m ahead, on the path
         (60.0, 50.0, False),  # 50 m ahead: past the corridor and its round end
