@@ -1,7 +1,9 @@
 """Global replan time: one compiled Dijkstra from the goal (scikit-image MCP_Geometric).
 
 On the cost maps of the default worlds (the 400 m Singapore map at 0.5 m is the
-target case: <= 20 ms a replan), times, median of ``--repeats`` in this process:
+target case: <= 20 ms a replan), times, median of ``--repeats`` in this process,
+measured with ``--clock`` (``cpu``: this process's CPU time, ``time.process_time``,
+which a shared machine's load does not inflate; ``wall``: ``time.perf_counter``):
 
 * ``search``: the cost-to-go field from the goal over the whole coarsened map;
 * ``baseline replan``: what the planner did on a new map before issue 21's rule:
@@ -14,7 +16,7 @@ target case: <= 20 ms a replan), times, median of ``--repeats`` in this process:
   period): the checks and the traceback, no search;
 * ``traceback``: a path from another start off the same field (no new search).
 
-    .venv/bin/python bench/bench_global_planner.py [--repeats 30]
+    .venv/bin/python bench/bench_global_planner.py [--repeats 30] [--clock cpu|wall]
 """
 
 from __future__ import annotations
@@ -45,13 +47,16 @@ from simtools.offline import prepare_site
 WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"
 
 
-def median_ms(fn: Callable[[], object], repeats: int) -> float:
+CLOCKS: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
+
+
+def median_ms(fn: Callable[[], object], repeats: int, clock: Callable[[], float]) -> float:
     fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times) * 1e3
 
 
@@ -72,6 +77,7 @@ def step_global_ms(
     cfg: PlannerConfig,
     reason: str,
     repeats: int,
+    clock: Callable[[], float],
 ) -> float:
     """Median ``global_s`` (ms) of one planner cycle from ``state`` on a fresh map with a
     cell changed at ``changed_at``, checked to have replanned for ``reason`` ("" none)."""
@@ -79,7 +85,7 @@ def step_global_ms(
     vehicle = DwaState(start[0], start[1], 0.0, 0.0)
     for _ in range(repeats + 1):
         new = with_cell_raised(pmap, changed_at)
-        out = step(state, PlannerInputs(vehicle, new, goal, 0.1), cfg)
+        out = step(state, PlannerInputs(vehicle, new, goal, 0.1), cfg, clock=clock)
         assert out.replan_reason == reason, (out.replan_reason, reason)
         times.append(out.global_s)
     return statistics.median(times[1:]) * 1e3
@@ -88,7 +94,9 @@ def step_global_ms(
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu")
     args = parser.parse_args()
+    clock = CLOCKS[args.clock]
     cfg = GlobalConfig()
     planner = PlannerConfig(kind="hierarchical", global_planner=cfg, adapt_budget=False)
     print(
@@ -113,20 +121,18 @@ def main() -> None:
             map_changed_fraction(pm, new)
             return plan_path(new, a, b, cfg)
 
-        search = median_ms(partial(cost_to_go, pmap, goal, cfg), args.repeats)
-        before = median_ms(baseline, args.repeats)
-        planned = step(
-            PlannerState(), PlannerInputs(DwaState(*start, 0.0), pmap, goal, 0.0), planner
-        )
+        search = median_ms(partial(cost_to_go, pmap, goal, cfg), args.repeats, clock)
+        before = median_ms(baseline, args.repeats, clock)
+        first = PlannerInputs(DwaState(*start, 0.0), pmap, goal, 0.0)
+        planned = step(PlannerState(), first, planner)
         path = planned.state.path
         assert path is not None and path.found
         ahead = lookahead_point(path, start, 20.0)  # on the path, 20 m ahead
         far = (0.95 * size, 0.05 * size)  # a corner away from the route
-        now = step_global_ms(
-            planned.state, pmap, ahead, start, goal, planner, "corridor", args.repeats
-        )
-        kept = step_global_ms(planned.state, pmap, far, start, goal, planner, "", args.repeats)
-        trace = median_ms(partial(path_from, field, start), args.repeats)
+        timed = partial(step_global_ms, planned.state, pmap, start=start, goal=goal)
+        now = timed(ahead, cfg=planner, reason="corridor", repeats=args.repeats, clock=clock)
+        kept = timed(far, cfg=planner, reason="", repeats=args.repeats, clock=clock)
+        trace = median_ms(partial(path_from, field, start), args.repeats, clock)
         g = field.grid
         print(
             f"| {world.name} | {pmap.grid.rows}x{pmap.grid.cols} at {pmap.grid.resolution_m} m "
