@@ -250,19 +250,19 @@ def step(
 
     togo = float(active.at(here[0], here[1])) if active is not None else math.dist(goal, here)
     cycle = Cycle(
-        inputs.now_s,
-        here,
-        goal,
-        inputs.pmap,
-        level,
-        glob.path,
-        active is not None,
-        togo,
-        glob.replanned,
-        spinning,
-        v,
-        decision.speed_m_s,
-        local,
+        now_s=inputs.now_s,
+        here_ne_m=here,
+        goal_ne_m=goal,
+        pmap=inputs.pmap,
+        level=level,
+        path=glob.path,
+        field=active,
+        togo=togo,
+        replanned=glob.replanned,
+        spinning=spinning,
+        vehicle=v,
+        command_m_s=decision.speed_m_s,
+        local=local,
     )
     new_state = replace(
         state,

@@ -37,10 +37,12 @@ already follows the path). An objective without a progress critic (``paper``)
 recovers with the default critics, which can follow the field
 (:func:`local_config`).
 
-A replan resets the best to-go value (a new field's values are not comparable)
-but not the time it was reached, so that a map that keeps changing cannot hide a
-stall; so does the end of a detour (going round takes the vehicle farther from
-the goal on purpose). A new target resets the whole recovery (:func:`retarget`).
+A replan prices the place where the best to-go value was reached again on the
+new field (the old field's values are not comparable) but keeps the time it was
+reached, so that a map that keeps changing cannot hide a stall, and progress
+along a field replanned on every keyframe still counts. The end of a detour
+resets the best value to the current one (going round takes the vehicle farther
+from the goal on purpose). A new target resets the whole recovery (:func:`retarget`).
 
 Spins (:func:`companion.planning.spin.turn_in_place`): a slow recovering vehicle (below
 ``spin_below_m_s``) first turns in place toward where the path leaves: its
@@ -71,7 +73,7 @@ from typing import Protocol
 from companion.planning.costmap import PlanningMap, sample
 from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaState
-from companion.planning.global_planner import GlobalConfig, GlobalPath
+from companion.planning.global_planner import CostToGo, GlobalConfig, GlobalPath
 from companion.planning.recovery_config import RecoveryConfig
 from companion.planning.recovery_geometry import (
     Point,
@@ -107,8 +109,9 @@ class RecoveryState:
     ``level`` 0 (none), 1, 2 or 3 (module docstring), since ``level_since_s`` (s);
     ``entry_togo`` the to-go measure when the recovery started (None: not yet
     read, or no recovery). The stall clock: ``best_togo`` the best to-go value
-    so far, reached at ``best_togo_s`` (s), of the measure ``measure`` ("field" or
-    "distance"; "" before the first cycle). ``slow_since_s`` since when the local
+    so far, reached at ``best_togo_s`` (s) at ``best_ne_m`` (metres; None before the
+    first cycle), of the measure ``measure`` ("field" or "distance"; "" before the
+    first cycle). ``slow_since_s`` since when the local
     planner has dawdled (None: it does not). ``trail`` recent positions, one
     every :data:`TRAIL_PERIOD_S`. ``back_off`` level 3's point (set exactly at
     level 3). Counts: ``recoveries`` started, ``back_offs`` flown (detours
@@ -121,6 +124,7 @@ class RecoveryState:
     entry_togo: float | None = None
     best_togo: float = math.inf
     best_togo_s: float = 0.0
+    best_ne_m: Point | None = None
     measure: str = ""
     slow_since_s: float | None = None
     trail: Trail = ()
@@ -154,8 +158,8 @@ class Cycle:
     """What one planning cycle saw and flew, as the recovery's bookkeeping reads it.
 
     ``level`` the level flown (after :func:`commit_level`); ``path`` this cycle's
-    global path (None: none in use); ``follows_field`` whether progress is measured
-    along a field; ``togo`` the to-go value now (cost-metres or metres);
+    global path (None: none in use); ``field`` the field progress is measured along
+    (None: distance to the goal); ``togo`` the to-go value now (cost-metres or metres);
     ``replanned`` whether this cycle searched anew; ``spinning`` whether it turned
     in place toward the path; ``vehicle`` the vehicle, ``command_m_s`` the speed
     commanded; ``local`` the local planner's configuration flown.
@@ -167,7 +171,7 @@ class Cycle:
     pmap: PlanningMap
     level: int
     path: GlobalPath | None
-    follows_field: bool
+    field: CostToGo | None
     togo: float
     replanned: bool
     spinning: bool
@@ -186,6 +190,7 @@ def retarget(state: RecoveryState, now_s: float) -> RecoveryState:
         entry_togo=None,
         best_togo=math.inf,
         best_togo_s=now_s,
+        best_ne_m=None,
         measure="",
         slow_since_s=None,
         back_off=None,
@@ -258,12 +263,18 @@ def _watch(state: RecoveryState, c: Cycle, cfg: Settings) -> RecoveryState:
     since when the local planner dawdles, the trail, and the recovery's entry value."""
     rec = cfg.recovery
     now = c.now_s
-    measure = "field" if c.follows_field else "distance"
-    best, best_s = state.best_togo, state.best_togo_s
-    if measure != state.measure or c.replanned:
-        best = c.togo  # a new measure: its values are not comparable; the clock runs on
-    elif c.togo < best - rec.progress_m:
-        best, best_s = c.togo, now
+    measure = "field" if c.field is not None else "distance"
+    best, best_s, best_at = state.best_togo, state.best_togo_s, state.best_ne_m
+    if measure != state.measure or best_at is None:
+        best, best_at = c.togo, c.here_ne_m  # not comparable; the clock runs on
+    else:
+        if c.replanned and c.field is not None:
+            # A new field's values are not comparable with the old one's: the best
+            # place is priced again on it, so that progress along a field replanned
+            # every cycle still counts, and a vehicle that stands still still stalls.
+            best = float(c.field.at(best_at[0], best_at[1]))
+        if c.togo < best - rec.progress_m:
+            best, best_s, best_at = c.togo, now, c.here_ne_m
     if c.spinning and now - state.level_since_s < rec.stuck_after_s:
         # Turning toward the path is the recovery at work, not a stall, for as long
         # as a turn takes: a spin that never lines up (the path's next point flips
@@ -285,6 +296,7 @@ def _watch(state: RecoveryState, c: Cycle, cfg: Settings) -> RecoveryState:
         level=c.level,
         best_togo=best,
         best_togo_s=best_s,
+        best_ne_m=best_at,
         measure=measure,
         slow_since_s=slow_since,
         trail=trail,
@@ -333,7 +345,7 @@ def _escalate(s: RecoveryState, c: Cycle, cfg: Settings) -> RecoveryState:
         return replace(s, level=2)
     rec, here, detours = cfg.recovery, c.here_ne_m, s.detours
     point = None
-    if not c.follows_field and s.recovery_back_offs >= 1:
+    if c.field is None and s.recovery_back_offs >= 1:
         # A local minimum behind a building: the trail leads back into it.
         tol = cfg.goal_tolerance_m
         point = next_detour(c.pmap, here, c.goal_ne_m, detours, rec, tol, 0.0)
@@ -374,8 +386,8 @@ def _end_back_off(s: RecoveryState, c: Cycle, cfg: Settings) -> RecoveryState:
     if back_off.detour:
         # Going round took the vehicle farther from the goal on purpose: the distance
         # it reached before is no bar to clear (as after a replan).
-        s = replace(s, best_togo=c.togo)
-    if arrived and back_off.detour and not c.follows_field:
+        s = replace(s, best_togo=c.togo, best_ne_m=here)
+    if arrived and back_off.detour and c.field is None:
         # Rather than level 2, whose distance to the goal leads back into the minimum,
         # on along the edge, as a bug algorithm follows it.
         tol, margin = cfg.goal_tolerance_m, rec.detour_margin_m
@@ -403,7 +415,7 @@ def _try_exit(s: RecoveryState, c: Cycle, cfg: Settings) -> RecoveryState:
     crossing = c.path is not None and c.path.found and _crossing_ahead(c.path, here, pmap, rec)
     straight_ok = (
         cfg.kind == "hierarchical"
-        or not c.follows_field
+        or c.field is None
         or straight_cost(pmap, here, c.goal_ne_m, cfg.global_search.cost_weight)
         <= (1.0 + rec.exit_slack) * c.togo
     )

@@ -135,3 +135,27 @@ def test_a_new_target_ends_the_recovery_aimed_at_the_old_one():
     assert out.state.field is None and out.state.goal_ne_m == (10.0, 90.0)
     assert out.state.recovery.back_off is None and out.state.recovery.best_togo_s == 0.1
     assert out.state.recovery.recoveries == held.state.recovery.recoveries  # counts stay
+
+
+def test_progress_along_a_field_replanned_every_cycle_is_no_stall():
+    # Two maps that differ in a strip 3 m east of the path (cost 0.1 or 0.3): every
+    # cycle replans. A vehicle moved north along the path at 3 m/s for 10 s (more than
+    # twice stuck_after_s) makes progress on every field and must never be found stuck
+    # (each replan re-prices where its best was reached, rather than forgetting it).
+    a = make_map(100.0, 0.5)
+    b = make_map(100.0, 0.5, high=(slice(0, 200), slice(106, 108)), high_cost=0.3)
+    cfg = PlannerConfig(kind="hierarchical", adapt_budget=False)
+    state, outs = PlannerState(), []
+    for k in range(100):
+        vehicle = DwaState(10.0 + 0.3 * k, 50.0, 0.0, 3.0)
+        out = step(state, PlannerInputs(vehicle, (a, b)[k % 2], (90.0, 50.0), 0.1 * k), cfg)
+        state = out.state
+        outs.append(out)
+    assert all(o.replan_reason == "corridor" for o in outs[1:])
+    assert max(o.recovery_level for o in outs) == 0
+    # The same vehicle held still on those maps stalls (the clock still runs).
+    held = PlannerState()
+    for k in range(60):
+        vehicle = DwaState(10.0, 50.0, 0.0, 0.0)
+        held = step(held, PlannerInputs(vehicle, (a, b)[k % 2], (90.0, 50.0), 0.1 * k), cfg).state
+    assert held.recovery.level >= 1
