@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.core.sitemap import load_world
-from companion.planning.costmap import PlanningMap, map_changed_fraction
+from companion.mapping.planning_map import PlanningMap, map_changed_fraction
 from companion.planning.dwa import DwaState
 from companion.planning.global_planner import (
     GlobalConfig,

@@ -48,10 +48,14 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
 _SERIAL_MODULES = (
     "tests/simtools/test_demo.py",
     "tests/companion/runtime/test_flights.py",
+    "tests/companion/runtime/test_link_fuzz_flight.py",
     "tests/companion/mqtt/test_service_flight.py",
     "tests/simtools/test_eval_flights.py",
     "tests/simtools/test_offline.py",
     "tests/simtools/test_relays.py",
+    "tests/companion/test_cli_exit.py",
+    "tests/companion/test_cli_exit_arducopter.py",
+    "tests/simtools/test_arducopter_flights.py",
 )
 
 

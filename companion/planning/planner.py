@@ -46,8 +46,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from companion.core.choices import PLANNER_KINDS as KINDS
 from companion.errors import ConfigError
-from companion.planning.costmap import PlanningMap, map_changed_fraction
+from companion.mapping.planning_map import PlanningMap, map_changed_fraction
 from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaResult, DwaState, adapt_samples, plan
 from companion.planning.global_planner import (
@@ -71,8 +72,6 @@ from companion.planning.recovery import (
 from companion.planning.recovery_config import RecoveryConfig as RecoveryConfig  # re-exported
 from companion.planning.replan import replan_reason
 from companion.planning.spin import turn_in_place
-
-KINDS = ("dwa", "semantic-dwa", "hierarchical")
 
 
 @dataclass(frozen=True)

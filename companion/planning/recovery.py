@@ -70,7 +70,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Protocol
 
-from companion.planning.costmap import PlanningMap, sample
+from companion.mapping.planning_map import PlanningMap, sample
 from companion.planning.critics import objective_weights
 from companion.planning.dwa import DwaConfig, DwaState
 from companion.planning.global_planner import CostToGo, GlobalConfig, GlobalPath

@@ -23,7 +23,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.costmap import PlanningMap, sample, sample_clearance_cost
+from companion.mapping.planning_map import PlanningMap, sample, sample_clearance_cost
 from companion.planning.global_planner import GlobalPath, lookahead_point
 from companion.planning.recovery_config import RecoveryConfig
 

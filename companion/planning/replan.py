@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.costmap import PlanningMap
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.global_planner import GlobalConfig, GlobalPath, path_ahead
 
 Array = npt.NDArray[np.float64]

@@ -14,7 +14,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from companion.planning.costmap import GridSpec, PlanningMap
+from companion.core.grid import GridSpec
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.dwa import DwaState
 from companion.planning.global_planner import GlobalConfig, GlobalPath
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerState, step

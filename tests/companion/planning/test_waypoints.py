@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from companion.planning.costmap import PlanningMap
+from companion.mapping.planning_map import PlanningMap
 from companion.planning.dwa import DwaState
 from companion.planning.planner import (
     PlannerConfig,
