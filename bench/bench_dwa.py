@@ -29,8 +29,9 @@ from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import get_profile
 from companion.mapping.inflation import planning_map_from_cost
 from companion.mapping.planning_map import PlanningMap
-from companion.planning.dwa import DwaConfig, DwaState, dynamic_window, plan, sample_controls
+from companion.planning.dwa import dynamic_window, plan, sample_controls
 from companion.planning.dwa_reference import plan_loop
+from companion.planning.dwa_types import DwaConfig, DwaState
 from companion.planning.global_planner import GlobalConfig, cost_to_go
 
 WORLDS = Path(__file__).resolve().parents[1] / "sitl_mock" / "worlds"

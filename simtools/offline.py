@@ -18,8 +18,8 @@ from companion.mapping.costs import CostProfile, get_profile
 from companion.mapping.inflation import planning_map_from_cost
 from companion.mapping.planning_map import PlanningMap
 from companion.mapping.static import height_obstacles, static_layer
-from companion.planning.bound import DEFAULT_K, LowerBound, avoided_share, lower_bound
-from companion.planning.dwa import DwaConfig
+from companion.planning.bound import BOUND_K, LowerBound, avoided_share, lower_bound
+from companion.planning.dwa_types import DwaConfig
 from companion.planning.planner import PlannerConfig, RecoveryConfig
 from mission.model import Mission, Point
 from simtools.simulate import Flight, fly
@@ -151,7 +151,7 @@ def evaluate(
     goal: tuple[float, float],
     planner: str,
     max_time_s: float = 400.0,
-    k: float = DEFAULT_K,
+    k: float = BOUND_K,
     dwa: Flight | None = None,
     config: PlannerConfig | None = None,
 ) -> PlanReport:

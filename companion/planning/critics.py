@@ -46,17 +46,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from companion.planning.global_planner import CostToGo, GlobalConfig
-
-if TYPE_CHECKING:  # only types: dwa imports this module at run time
-    from companion.planning.dwa import DwaConfig, DwaState, Rollouts
+from companion.planning.critic_weights import CRITIC_NAMES
+from companion.planning.dwa_types import DwaConfig, DwaState, Rollouts
+from companion.planning.global_planner import CostToGo
 
 Array = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
@@ -180,71 +178,5 @@ CRITICS: Mapping[str, Critic] = MappingProxyType(
 )
 """Every critic by name; an objective is a weight per name."""
 
-REJECTING = frozenset({"clearance"})
-"""Critics that can reject: they run even at weight 0."""
-
-
-@dataclass(frozen=True)
-class CriticWeights:
-    """One weight per critic (a factor on its score; 0 switches it off).
-
-    For the ``progress`` objective the scores are cost-metres (progress),
-    cost-seconds (exposure; weight in cost-metres per cost-second) and 0..1
-    (heading, clearance, speed; weights in cost-metres).
-    """
-
-    progress: float = 0.0
-    exposure: float = 0.0
-    heading: float = 0.0
-    clearance: float = 0.0
-    speed: float = 0.0
-    paper_cost: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in CRITICS:
-            if getattr(self, name) < 0:
-                raise ValueError(f"critic weight {name}: must be >= 0")
-
-    def active(self) -> tuple[tuple[str, float], ...]:
-        """(name, weight) of the critics that run, in a fixed order."""
-        return tuple(
-            (name, float(getattr(self, name)))
-            for name in CRITICS
-            if getattr(self, name) != 0 or name in REJECTING
-        )
-
-
-def exposure_weight(k: float, max_speed_m_s: float) -> float:
-    """The exposure critic's weight: a second over cost-1 ground priced as the global
-    planner prices the metres flown over it at cruise, k * v_max (cost-metres per
-    cost-second)."""
-    return k * max_speed_m_s
-
-
-# k = GlobalConfig.cost_weight (20), v_max = DwaConfig.max_speed_m_s (4 m/s): 80. A
-# DwaConfig without explicit weights derives it from its own max_speed_m_s, and
-# PlannerConfig from its global planner's k (:func:`objective_weights`).
-DEFAULT_K = GlobalConfig().cost_weight
-PROGRESS_WEIGHTS = CriticWeights(
-    progress=1.0,
-    exposure=exposure_weight(DEFAULT_K, 4.0),
-    heading=2.0,
-    clearance=2.0,
-    speed=1.0,
-)
-# The paper's a, b, c (as the earlier planner had them) and e per step of the sum.
-PAPER_WEIGHTS = CriticWeights(heading=1.0, clearance=0.2, speed=0.6, paper_cost=0.05)
-
-OBJECTIVES: Mapping[str, CriticWeights] = MappingProxyType(
-    {"progress": PROGRESS_WEIGHTS, "paper": PAPER_WEIGHTS}
-)
-"""The named objectives: ``progress`` (default) and the paper's literal ``paper``."""
-
-
-def objective_weights(objective: str, max_speed_m_s: float, k: float = DEFAULT_K) -> CriticWeights:
-    """The objective's weights for a vehicle of this cruise speed (m/s) and a global
-    planner of this k: ``progress`` prices exposure at k * v_max."""
-    base = OBJECTIVES[objective]
-    if objective != "progress":
-        return base
-    return replace(base, exposure=exposure_weight(k, max_speed_m_s))
+if tuple(CRITICS) != CRITIC_NAMES:  # the weights' fields are named after the critics
+    raise RuntimeError(f"critics {tuple(CRITICS)} differ from CRITIC_NAMES {CRITIC_NAMES}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from companion.core.grid import cell_index_scalar
 from companion.mapping.planning_map import PlanningMap
-from companion.planning.dwa import DwaConfig, DwaState
+from companion.planning.dwa_types import DwaConfig, DwaState
 from companion.planning.global_planner import CostToGo
 
 

@@ -19,8 +19,8 @@ from companion.core.taxonomy import class_index
 from companion.mapping.costs import CostProfile, get_profile
 from companion.mapping.fusion import CostMap
 from companion.mapping.static import static_layer
-from companion.planning.critics import objective_weights
-from companion.planning.dwa import DwaConfig
+from companion.planning.critic_weights import objective_weights
+from companion.planning.dwa_types import DwaConfig
 from companion.planning.global_planner import GlobalConfig
 from companion.planning.planner import PlannerConfig
 from companion.runtime.config import AppConfig

@@ -36,7 +36,7 @@ from companion.mapping.pipeline import (
 )
 from companion.mapping.planning_map import PlanningMap
 from companion.perception.gate import GateWeights
-from companion.planning.dwa import DwaResult, DwaState
+from companion.planning.dwa_types import DwaResult, DwaState
 from companion.planning.planner import PlannerConfig, PlannerInputs, PlannerOutput, PlannerState
 from companion.planning.planner import step as planner_step
 from companion.runtime.autopilot import BodyVelocity

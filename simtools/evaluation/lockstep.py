@@ -42,7 +42,8 @@ from companion.mapping.inflation import planning_map_from_cost, to_planning_map
 from companion.mapping.pipeline import PerceptionConfig, PerceptionState
 from companion.mapping.planning_map import PlanningMap
 from companion.perception.gate import GateWeights
-from companion.planning.bound import DEFAULT_K, LowerBound, lower_bound
+from companion.planning.bound import BOUND_K, LowerBound, lower_bound
+from companion.planning.defaults import PLANNER_CRUISE_M_S
 from companion.planning.planner import PlannerConfig, PlannerState
 from companion.runtime.config import AppConfig
 from companion.runtime.mission_setup import (
@@ -126,7 +127,7 @@ class FlightSetup:
     objective: str = "progress"
     discount_per_s: float | None = None
     altitude_m: float = 25.0
-    cruise_m_s: float = 4.0
+    cruise_m_s: float = PLANNER_CRUISE_M_S
     goal_tolerance_m: float = 3.0
     camera_hz: float = 10.0
     planner_hz: float = 10.0
@@ -477,5 +478,5 @@ def flight_bound(
 
     unreliable = np.asarray(from_north_up(world.unreliable_mask()), bool)
     return lower_bound(
-        world.grid, unreliable, np.zeros_like(unreliable), start_ne_m, goal_ne_m, DEFAULT_K
+        world.grid, unreliable, np.zeros_like(unreliable), start_ne_m, goal_ne_m, BOUND_K
     )

@@ -12,7 +12,7 @@ import pytest
 
 from companion.core.sitemap import load_world
 from companion.mapping.costs import PROFILES
-from companion.planning.critics import CriticWeights
+from companion.planning.critic_weights import CriticWeights
 from companion.runtime.config import FailsafeConfig
 from mission.cli import main as mission_main
 from mission.cli import schema_text

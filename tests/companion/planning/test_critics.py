@@ -9,8 +9,6 @@ import pytest
 
 from companion.planning import critics
 from companion.planning.dwa import (
-    DwaConfig,
-    DwaState,
     choose,
     dynamic_window,
     gather,
@@ -20,6 +18,7 @@ from companion.planning.dwa import (
     score,
 )
 from companion.planning.dwa_reference import plan_loop
+from companion.planning.dwa_types import DwaConfig, DwaState
 from companion.planning.global_planner import GlobalConfig, cost_to_go
 from tests.companion.planning.helpers import make_map
 

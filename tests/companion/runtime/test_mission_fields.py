@@ -15,7 +15,7 @@ from companion.core.taxonomy import INDEX
 from companion.errors import ConfigError
 from companion.link import LinkConfig, VehicleLink
 from companion.mapping.costs import get_profile
-from companion.planning.critics import objective_weights
+from companion.planning.critic_weights import objective_weights
 from companion.planning.global_planner import GlobalConfig
 from companion.runtime.app import Application
 from companion.runtime.config import AppConfig, FailsafeConfig

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from companion.core.camera_model import Pose
-from companion.planning.dwa import DwaResult
+from companion.planning.dwa_types import DwaResult
 from companion.runtime.config import AppConfig
 from companion.runtime.mission_runner import Phase
 from companion.runtime.steps import altitude_hold_down_m_s, motion_of, planner_vehicle
