@@ -5,7 +5,7 @@ downward camera, as ``simtools.demo.run_demo`` does (``mock_process``,
 ``demo_config``, the mock's estimator ready after 2 s; without the demo's
 fault-injection relays, which would add a hop to every message), and flies a short
 mission (about 40 m at 15 m, ``end_action: hold``) with
-``companion.runtime.entry.run``, twice in this process: the shipped configuration
+``companion.entry.run``, twice in this process: the shipped configuration
 (the learned keyframe gate) and the baseline ``gate: always`` (every frame
 segmented). Then reads each flight log and prints, beside the targets:
 
@@ -71,9 +71,9 @@ from pathlib import Path
 from typing import Any
 
 import companion.runtime.steps as steps_module
+from companion.entry import RunOptions, RunResult, run
 from companion.runtime.app import Application
 from companion.runtime.config import AppConfig
-from companion.runtime.entry import RunOptions, RunResult, run
 from companion.runtime.flightlog import LogRecord, read_log
 from mission.model import Mission, parse_mission
 from simtools.demo import (

@@ -53,8 +53,8 @@ async def _run_mission(args: argparse.Namespace) -> int:
     import dataclasses
     import signal
 
+    from companion.entry import RunOptions, run, validate_inputs
     from companion.runtime.config import AppConfig
-    from companion.runtime.entry import RunOptions, run, validate_inputs
     from mission.model import MissionError, load_mission
 
     config = AppConfig.load(args.config) if args.config else AppConfig()

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from companion.core.sitemap import World, load_world
+from companion.entry import RunOptions, RunResult, run
 from companion.runtime.config import WEIGHTS_DIR, AppConfig, MqttConfig
-from companion.runtime.entry import RunOptions, RunResult, run
 from mission.model import Mission, load_mission
 from simtools.broker import Mosquitto, child_environment
 from simtools.relays import RelayedSetpoint, TcpRelay, UdpRelay

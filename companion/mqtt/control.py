@@ -35,9 +35,9 @@ from companion.mqtt.messages import (
     CommandRequest,
     FieldErrorInfo,
     MissionAck,
-    Progress,
 )
 from companion.runtime.config import AppConfig
+from companion.runtime.run_types import Progress
 from mission.errors import FieldError
 from mission.model import Mission, MissionRejected, mission_digest, parse_mission_payload
 

@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.runtime.run_types import Progress
+
 COMMANDS = ("start", "abort", "pause", "resume", "rtl", "land")
 
 # (QoS, retained) of each topic the companion publishes.
@@ -61,16 +63,6 @@ class Topics:
     def reply(self, token: str) -> str:
         """A response topic an operator listens on for one request."""
         return f"{self.root}/reply/{token}"
-
-
-@dataclass(frozen=True)
-class Progress:
-    """How far the flying mission is. None: no mission flying (or no pose yet)."""
-
-    distance_to_goal_m: float | None
-    distance_to_target_m: float | None
-    targets_done: int
-    targets_total: int
 
 
 @dataclass(frozen=True)

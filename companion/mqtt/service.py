@@ -9,7 +9,7 @@ from the flight's ``/mission`` and ``/events`` records (its ``listeners``).
 Typed on :class:`ServedFlight` (mission control's
 :class:`~companion.mqtt.control.FlightHandle`, with the listeners and ``close``),
 never on the runtime's Application: the process entry
-(:func:`companion.runtime.entry.run`) hands it the factory and ``fly``.
+(:func:`companion.entry.run`) hands it the factory and ``fly``.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@
                      when it ends, every other task is cancelled
 
 Everything runs under one ``asyncio.TaskGroup`` (inside the process's root group,
-:func:`companion.runtime.entry.run`); every task is named; the event loop only
+:func:`companion.entry.run`); every task is named; the event loop only
 awaits (inference, fusion and planning run in two single-thread executors).
 Failsafes read ages, not flags. The flight's set-up from its mission is
 :mod:`companion.runtime.mission_setup`; the steps each cycle runs are
@@ -52,7 +52,7 @@ log = logging.getLogger(__name__)
 
 class Application(Flight):
     """One mission's task graph: resources are entered by
-    :func:`~companion.runtime.entry.run`, the tasks by :meth:`serve`; what they share
+    :func:`~companion.entry.run`, the tasks by :meth:`serve`; what they share
     is :class:`~companion.runtime.flight.Flight`."""
 
     # ----------------------------------------------------------- the task graph

@@ -25,7 +25,6 @@ from companion.frame_source import Frame
 from companion.link import VehicleLink
 from companion.mapping.config import CostMapConfig
 from companion.mapping.planning_map import PlanningMap
-from companion.mqtt.messages import Progress
 from companion.perception.gate import GateWeights
 from companion.perception.segmenter import Segmenter
 from companion.runtime.autopilot import Autopilot
@@ -38,7 +37,7 @@ from companion.runtime.mission_setup import (
     mission_static_obstacles,
 )
 from companion.runtime.notify import Notifier
-from companion.runtime.run_types import RunOptions, RunResult
+from companion.runtime.run_types import Progress, RunOptions, RunResult
 from companion.runtime.slots import LatestSlot
 from companion.runtime.steps import Command
 from companion.runtime.telemetry import VehicleTelemetry

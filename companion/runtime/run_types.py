@@ -2,7 +2,7 @@
 
 A leaf of the runtime: the task graph (:mod:`companion.runtime.app`), the MQTT
 service (:mod:`companion.mqtt.service`) and the process entry
-(:mod:`companion.runtime.entry`) all name these types.
+(:mod:`companion.entry`) all name these types.
 """
 
 from __future__ import annotations
@@ -73,3 +73,13 @@ class RunResult:
 
 
 __all__ = ["RunOptions", "RunResult"]
+
+
+@dataclass(frozen=True)
+class Progress:
+    """How far the flying mission is. None: no mission flying (or no pose yet)."""
+
+    distance_to_goal_m: float | None
+    distance_to_target_m: float | None
+    targets_done: int
+    targets_total: int

@@ -1,6 +1,6 @@
 """The vehicle's telemetry for the whole service: pose buffer, clock offset and status.
 
-Owned by :func:`companion.runtime.entry.run`, not by one mission, so that the pose,
+Owned by :func:`companion.entry.run`, not by one mission, so that the pose,
 mode, battery and link state exist while the companion waits between missions
 (they are what the MQTT telemetry publishes). Its tasks:
 

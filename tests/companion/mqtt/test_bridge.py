@@ -16,9 +16,9 @@ import pytest
 
 from companion.mqtt.bridge import MqttBridge
 from companion.mqtt.control import Loaded, MissionControl
-from companion.mqtt.messages import Progress
 from companion.mqtt.service import status_of, telemetry_task
 from companion.runtime.config import MqttConfig
+from companion.runtime.run_types import Progress
 from companion.runtime.telemetry import VehicleTelemetry
 from mission.model import Mission, mission_digest, parse_mission_payload
 from simtools.broker import Mosquitto

@@ -18,8 +18,9 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from companion.mqtt.messages import Event, Progress, Telemetry, Topics, encode
+from companion.mqtt.messages import Event, Telemetry, Topics, encode
 from companion.mqtt.watch import Follower, event_line
+from companion.runtime.run_types import Progress
 from simtools.broker import Mosquitto
 
 pytestmark = [pytest.mark.integration]

@@ -12,6 +12,7 @@ from typing import Any, cast
 import pytest
 
 from companion.core.taxonomy import INDEX
+from companion.entry import local_mission
 from companion.errors import ConfigError
 from companion.link import LinkConfig, VehicleLink
 from companion.mapping.costs import get_profile
@@ -19,7 +20,6 @@ from companion.planning.critic_weights import objective_weights
 from companion.planning.global_planner import GlobalConfig
 from companion.runtime.app import Application
 from companion.runtime.config import AppConfig, FailsafeConfig
-from companion.runtime.entry import local_mission
 from companion.runtime.mission_setup import mission_app_config, mission_profile, planner_config
 from companion.runtime.run_types import RunOptions
 from companion.runtime.telemetry import VehicleTelemetry
