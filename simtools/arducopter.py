@@ -36,6 +36,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from simtools.processes import stop_process
+
 ROOT = Path(__file__).resolve().parent.parent
 SITL_DIR = ROOT.parent / "shared" / "sitl"
 BINARY = SITL_DIR / "arducopter"
@@ -152,14 +154,7 @@ async def arducopter(workdir: Path, speedup: float = 1.0) -> AsyncIterator[Sitl]
                 await asyncio.sleep(0.1)
             yield sitl
         finally:
-            if proc.returncode is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    async with asyncio.timeout(5.0):
-                        await proc.wait()
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+            await stop_process(proc, signal.SIGTERM, 5.0)
 
 
 @dataclass(frozen=True)

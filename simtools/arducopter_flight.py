@@ -16,7 +16,6 @@ import asyncio
 import contextlib
 import itertools
 import math
-import signal
 import sys
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from companion.runtime.config import WEIGHTS_DIR, CameraConfig
 from simtools.arducopter import GUIDED, MavlinkTap, Sitl, arducopter
 from simtools.broker import child_environment
 from simtools.demo import DEFAULT_WORLD, DEFAULT_WORLD_HOME_NE_M
+from simtools.processes import stop_process
 
 SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -111,14 +111,7 @@ async def camera_follower(
                 raise RuntimeError(f"sitl-mock camera: {line!r}: {tail}")
             yield line.removeprefix("camera: ").strip()
         finally:
-            if proc.returncode is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    async with asyncio.timeout(10.0):
-                        await proc.wait()
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+            await stop_process(proc)
     if proc.returncode != 0:
         tail = (await asyncio.to_thread(log_path.read_text))[-2000:]
         raise RuntimeError(f"sitl-mock camera exited {proc.returncode}: {tail}")

@@ -34,6 +34,7 @@ from companion.entry import RunOptions, RunResult, run
 from companion.runtime.config import WEIGHTS_DIR, AppConfig, MqttConfig
 from mission.model import Mission, load_mission
 from simtools.broker import Mosquitto, child_environment
+from simtools.processes import stop_process
 from simtools.relays import RelayedSetpoint, TcpRelay, UdpRelay
 
 log = logging.getLogger(__name__)
@@ -143,14 +144,7 @@ async def mock_process(
             await _wait_for_port(camera_port, proc, mock_log, 20.0)
             yield proc
         finally:
-            if proc.returncode is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    async with asyncio.timeout(10.0):
-                        await proc.wait()
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+            await stop_process(proc)
     if proc.returncode not in (0, -signal.SIGINT):
         tail = (await asyncio.to_thread(mock_log.read_text, errors="replace"))[-3000:]
         raise RuntimeError(f"sitl-mock exited with {proc.returncode} (a mock bug?): {tail}")

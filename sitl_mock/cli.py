@@ -260,17 +260,11 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     )
     camera = None
     if args.camera_port is not None:
-        width, height = args.camera_size
         camera = CameraServerConfig(
             host=args.camera_host,
             port=args.camera_port,
             rate_hz=args.camera_rate_hz,
-            camera=CameraModel(
-                width,
-                height,
-                math.radians(args.camera_hfov_deg),
-                math.radians(args.camera_pitch_deg),
-            ),
+            camera=_camera_model(args),
             seed=args.seed,
         )
     return VehicleConfig(
@@ -291,8 +285,16 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     )
 
 
-def follow_config_from_args(args: argparse.Namespace) -> FollowConfig:
+def _camera_model(args: argparse.Namespace) -> CameraModel:
+    """The camera the ``--camera-size``, ``--camera-hfov-deg`` and ``--camera-pitch-deg``
+    options describe (``run`` and ``camera`` share them)."""
     width, height = args.camera_size
+    return CameraModel(
+        width, height, math.radians(args.camera_hfov_deg), math.radians(args.camera_pitch_deg)
+    )
+
+
+def follow_config_from_args(args: argparse.Namespace) -> FollowConfig:
     return FollowConfig(
         world=args.world,
         connect=args.connect,
@@ -300,12 +302,7 @@ def follow_config_from_args(args: argparse.Namespace) -> FollowConfig:
             host=args.host,
             port=args.port,
             rate_hz=args.rate_hz,
-            camera=CameraModel(
-                width,
-                height,
-                math.radians(args.camera_hfov_deg),
-                math.radians(args.camera_pitch_deg),
-            ),
+            camera=_camera_model(args),
             seed=args.seed,
         ),
         world_home_ne_m=args.world_home,

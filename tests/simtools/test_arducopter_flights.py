@@ -33,6 +33,7 @@ from simtools.arducopter_flight import (
 )
 from simtools.broker import Mosquitto
 from simtools.demo import operate_mission
+from simtools.processes import stop_process
 
 pytestmark = [
     pytest.mark.integration,
@@ -135,16 +136,7 @@ async def watch(rig: Rig, proc: asyncio.subprocess.Process) -> None:
 
 
 async def stop(proc: asyncio.subprocess.Process) -> int:
-    if proc.returncode is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            async with asyncio.timeout(30.0):
-                await proc.wait()
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
-    assert proc.returncode is not None
-    return proc.returncode
+    return await stop_process(proc, signal.SIGTERM, 30.0)
 
 
 def check_flight(facts: FlightFacts, mission: Mission, workdir: Path) -> str:
