@@ -123,6 +123,19 @@ class World:
         i, j, inside = grid.cells(north_m, east_m)
         return grid.north_up_row(i), j, inside
 
+    def labels_at_cells(
+        self, grid: GridSpec, home_ne_m: tuple[float, float]
+    ) -> tuple[U8, npt.NDArray[np.bool_]]:
+        """The label under each cell centre of ``grid`` (a map whose NED origin, home,
+        lies at world metres ``home_ne_m``), and which centres fall on the world; a cell
+        off the world reads the nearest edge pixel's label (mask it with the second)."""
+        ii, jj = np.mgrid[0 : grid.rows, 0 : grid.cols]
+        north, east = grid.centre(ii, jj)
+        row, col, inside = self.pixel_of(north + home_ne_m[0], east + home_ne_m[1])
+        h, w = self.labels.shape
+        labels = self.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
+        return np.asarray(labels, np.uint8), np.asarray(inside, np.bool_)
+
     def labels_grid(self) -> U8:
         """Labels with row 0 at the south edge (the planning grid's convention)."""
         return from_north_up(self.labels)

@@ -64,12 +64,7 @@ def seed_with_world(
 
     ``world_home_ne_m``: where the map's home (its NED origin) lies in the world's
     metres. Cells off the world are left as they were."""
-    g = cmap.grid
-    ii, jj = np.mgrid[0 : g.rows, 0 : g.cols]
-    north, east = g.centre(ii, jj)
-    row, col, inside = world.pixel_of(north + world_home_ne_m[0], east + world_home_ne_m[1])
-    h, w = world.labels.shape
-    labels = world.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
+    labels, inside = world.labels_at_cells(cmap.grid, world_home_ne_m)
     cost = profile.costs[labels].astype(np.float32)
     seeded = np.where(inside, weight, 0.0).astype(np.float32)
     return replace(

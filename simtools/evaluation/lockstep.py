@@ -257,11 +257,7 @@ def true_cost_map(
     each cell centre, the profile's costs, its GPS shadows spread by the same function),
     and which cells lie on the world."""
     g = pmap.grid
-    ii, jj = np.mgrid[0 : g.rows, 0 : g.cols]
-    north, east = g.centre(ii, jj)
-    row, col, inside = world.pixel_of(north + home_ne_m[0], east + home_ne_m[1])
-    h, w = world.labels.shape
-    labels = world.labels[np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)]
+    labels, inside = world.labels_at_cells(g, home_ne_m)
     cost = profile.costs[labels].astype(np.float32)
     shadow = np.isin(labels, sorted(profile.shadow_classes)) & inside
     true = planning_map_from_cost(g, cost, np.zeros_like(inside), shadow, profile, CostMapConfig())
