@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.runtime.config import WEIGHTS_DIR, CameraConfig
 from simtools.arducopter import GUIDED, MavlinkTap, Sitl, arducopter
 from simtools.broker import child_environment
-from simtools.demo import DEFAULT_WORLD, DEFAULT_WORLD_HOME_NE_M
+from simtools.demo import DEFAULT_WORLD, DEFAULT_WORLD_HOME_NE_M, mock_camera_args
 from simtools.processes import stop_process
 
 SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -87,12 +87,7 @@ async def camera_follower(
         f"{rate_hz}",
         "--stream-hz",
         f"{stream_hz}",
-        "--camera-size",
-        f"{camera.width_px}x{camera.height_px}",
-        "--camera-hfov-deg",
-        f"{camera.hfov_deg}",
-        "--camera-pitch-deg",
-        f"{camera.mount_pitch_deg}",
+        *mock_camera_args(camera),
     ]
     with log_path.open("wb") as err:
         proc = await asyncio.create_subprocess_exec(

@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.core.sitemap import World, load_world
 from companion.entry import RunOptions, RunResult, run
-from companion.runtime.config import WEIGHTS_DIR, AppConfig, MqttConfig
+from companion.runtime.config import WEIGHTS_DIR, AppConfig, CameraConfig, MqttConfig
 from mission.model import Mission, load_mission
 from simtools.broker import Mosquitto, child_environment
 from simtools.processes import stop_process
@@ -229,6 +229,18 @@ class FlightHandles:
 During = Callable[[FlightHandles], Coroutine[Any, Any, None]]
 
 
+def mock_camera_args(cam: CameraConfig) -> tuple[str, ...]:
+    """``sitl-mock`` options that make it render the camera the companion is set for."""
+    return (
+        "--camera-size",
+        f"{cam.width_px}x{cam.height_px}",
+        "--camera-hfov-deg",
+        f"{cam.hfov_deg}",
+        "--camera-pitch-deg",
+        f"{cam.mount_pitch_deg}",
+    )
+
+
 async def run_demo(
     mission_path: Path,
     flavour: str,
@@ -261,14 +273,7 @@ async def run_demo(
     ready = ("--estimator-ready-s", "2")
     # The mock renders the camera the companion is configured for.
     cam = (config or demo_config()).camera
-    camera_args = (
-        "--camera-size",
-        f"{cam.width_px}x{cam.height_px}",
-        "--camera-hfov-deg",
-        f"{cam.hfov_deg}",
-        "--camera-pitch-deg",
-        f"{cam.mount_pitch_deg}",
-    )
+    camera_args = mock_camera_args(cam)
     with UdpRelay(vehicle_port, companion_port) as mavlink_relay:
         async with mock_process(
             flavour,
@@ -357,17 +362,7 @@ async def run_service(
     camera_port = free_port(socket.SOCK_STREAM)
     base = config or demo_config()
     cam = base.camera
-    mock_extra = (
-        "--estimator-ready-s",
-        "2",
-        "--camera-size",
-        f"{cam.width_px}x{cam.height_px}",
-        "--camera-hfov-deg",
-        f"{cam.hfov_deg}",
-        "--camera-pitch-deg",
-        f"{cam.mount_pitch_deg}",
-        *mock_args,
-    )
+    mock_extra = ("--estimator-ready-s", "2", *mock_camera_args(cam), *mock_args)
     loop = asyncio.get_running_loop()
     with UdpRelay(vehicle_port, companion_port) as mavlink_relay:
         async with mock_process(
