@@ -3,31 +3,26 @@ parameters) ends with its documented exit code: 0 done, 4 aborted by a failsafe,
 refused mission file; never a signal.
 
 Before the fix, an abort against it (a video file as the camera) ended with "FATAL:
-exception not rethrown" (SIGABRT, exit 134). The ArduCopter here is started by this
-module's own small fixture, ``exit_arducopter`` (the whole-mission flights have their
-own harness; the two can be merged).
+exception not rethrown" (SIGABRT, exit 134). The ArduCopter is started by the
+harness the whole-mission flights use (``simtools.arducopter``).
 """
 
 from __future__ import annotations
 
-import socket
-import subprocess
-from collections.abc import Iterator
+import asyncio
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 
+from simtools.arducopter import BINARY, arducopter
 from tests.companion.test_cli_exit import FAR, assert_exited, companion_run, looping_video
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = ROOT.parent / "shared" / "sitl"
-ARDUCOPTER = SITL_DIR / "arducopter"
-
 needs_arducopter = pytest.mark.skipif(
-    not ARDUCOPTER.is_file(),
-    reason=f"no ArduCopter SITL binary at {ARDUCOPTER} (shared/ beside the clone)",
+    not BINARY.is_file(),
+    reason=f"no ArduCopter SITL binary at {BINARY} (shared/ beside the clone)",
 )
 
 # 12 m north at 5 m, then hover there: done without waiting for a landing.
@@ -41,73 +36,33 @@ VERY_FAR = FAR.replace("goal: [50, 0]", "goal: [150, 0]")
 LOW_BATTERY_CONFIG = "failsafe:\n  low_battery_pct: 94.9\n"
 
 
-def _free_instance() -> int:
-    """An instance number (>= 5: 0-4 are left to people) whose TCP ports are free:
-    SERIAL0 at 5760 + 10 N and the two after it."""
-    for instance in range(5, 60):
-        base = 5760 + 10 * instance
-        try:
-            for port in (base, base + 2, base + 3):
-                with socket.socket() as sock:
-                    sock.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        return instance
-    raise RuntimeError("no free ArduCopter SITL instance")
-
-
 @pytest.fixture
-def exit_arducopter(tmp_path: Path) -> Iterator[str]:
-    """A fresh ArduCopter SITL (wiped parameters, real time); yields the companion's
-    ``--connect`` URL. It needs 30-40 s before it can arm; the companion waits."""
-    instance = _free_instance()
-    scratch = tmp_path / "sitl"
-    scratch.mkdir()
-    log = (scratch / "arducopter.log").open("w")
-    proc = subprocess.Popen(
-        [
-            str(ARDUCOPTER),
-            "-S",
-            "-w",
-            "--model",
-            "+",
-            "--speedup",
-            "1",
-            "--defaults",
-            str(SITL_DIR / "copter.parm"),
-            f"-I{instance}",
-        ],
-        cwd=scratch,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        yield f"tcpout://127.0.0.1:{5760 + 10 * instance}"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(10)
-        log.close()
+async def exit_arducopter(tmp_path: Path) -> AsyncIterator[str]:
+    """A fresh ArduCopter SITL (``simtools.arducopter``: wiped parameters, real time, a
+    free instance); yields the companion's ``--connect`` URL. It needs 30-40 s before
+    it can arm; the companion waits."""
+    async with arducopter(tmp_path / "sitl") as sitl:
+        yield f"tcpout://127.0.0.1:{sitl.ports.serial0}"
 
 
 @needs_arducopter
-def test_a_mission_that_ends_done_exits_0(tmp_path: Path, exit_arducopter: str) -> None:
-    done = companion_run(
-        tmp_path, SHORT_HOLD, exit_arducopter, str(looping_video(tmp_path / "v.avi"))
-    )
+async def test_a_mission_that_ends_done_exits_0(tmp_path: Path, exit_arducopter: str) -> None:
+    video = str(looping_video(tmp_path / "v.avi"))
+    done = await asyncio.to_thread(companion_run, tmp_path, SHORT_HOLD, exit_arducopter, video)
     assert_exited(done, 0)
     assert done.stdout.splitlines()[-1].startswith("mission=done reached=true")
 
 
 @needs_arducopter
-def test_a_mission_aborted_by_a_failsafe_exits_4(tmp_path: Path, exit_arducopter: str) -> None:
+async def test_a_mission_aborted_by_a_failsafe_exits_4(
+    tmp_path: Path, exit_arducopter: str
+) -> None:
     config = tmp_path / "low-battery.yaml"
     config.write_text(LOW_BATTERY_CONFIG)
     video = str(looping_video(tmp_path / "loop.avi"))
-    done = companion_run(tmp_path, VERY_FAR, exit_arducopter, video, "--config", str(config))
+    done = await asyncio.to_thread(
+        companion_run, tmp_path, VERY_FAR, exit_arducopter, video, "--config", str(config)
+    )
     assert_exited(done, 4)
     assert done.stdout.splitlines()[-1].startswith("mission=aborted")
     assert "transit -> failsafe (low battery" in done.stderr, done.stderr[-3000:]
@@ -117,10 +72,9 @@ def test_a_mission_aborted_by_a_failsafe_exits_4(tmp_path: Path, exit_arducopter
 
 
 @needs_arducopter
-def test_a_refused_mission_file_exits_2(tmp_path: Path, exit_arducopter: str) -> None:
-    done = companion_run(
-        tmp_path, "name: bad\ngoal: [12, 0]\nplanner: astar-magic\n", exit_arducopter, "0"
-    )
+async def test_a_refused_mission_file_exits_2(tmp_path: Path, exit_arducopter: str) -> None:
+    bad = "name: bad\ngoal: [12, 0]\nplanner: astar-magic\n"
+    done = await asyncio.to_thread(companion_run, tmp_path, bad, exit_arducopter, "0")
     assert_exited(done, 2)
     assert "planner: " in done.stderr
     assert done.stdout == ""
