@@ -23,6 +23,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from companion.errors import CompanionError
+from companion.exit_codes import EXIT_ABORTED
 from companion.link import LinkConfig, VehicleLink, configure_logging
 from companion.perception import cli as perception_cli
 from companion.report import add_report_parser
@@ -30,7 +31,6 @@ from companion.report import add_report_parser
 log = logging.getLogger("companion")
 
 PLUGIN_GROUP = "companion.commands"
-EXIT_ABORTED = 4
 
 
 async def _link_check(url: str, timeout_s: float) -> int:

@@ -97,6 +97,12 @@ from mission.points import (
 
 MissionFrame = Literal["local_ned", "global"]
 FRAMES: tuple[MissionFrame, ...] = get_args(MissionFrame)
+MISSION_ALTITUDE_M = 20.0
+"""A mission's take-off and cruise altitude where it sets none, metres above home (the
+offline flights of ``companion plan`` fly it too)."""
+MISSION_CRUISE_M_S = 3.0
+"""A mission's cruise speed where it sets none, m/s. The planner's own default for a
+planner built without a mission is ``companion.planning.defaults.PLANNER_CRUISE_M_S``."""
 MAX_WAYPOINTS = 200
 MAX_ZONES = 64
 MAX_NAME_CHARS = 64
@@ -166,12 +172,14 @@ class Mission(BaseModel):
     )
     goal: Point = Field(description="the last target; the end action follows it")
     altitude_m: Number = Field(
-        default=20.0,
+        default=MISSION_ALTITUDE_M,
         ge=2.0,
         le=120.0,
         description="take-off and cruise altitude, metres above home",
     )
-    cruise_m_s: Number = Field(default=3.0, ge=0.2, le=15.0, description="cruise speed, m/s")
+    cruise_m_s: Number = Field(
+        default=MISSION_CRUISE_M_S, ge=0.2, le=15.0, description="cruise speed, m/s"
+    )
     planner: _PlannerKind = Field(default="semantic-dwa", description="the planner kind")
     planner_weights: PlannerWeights = Field(
         default=PlannerWeights(), description="critic weight overrides; unset: the planner's"

@@ -16,8 +16,10 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
-from companion.core.choices import PLANNER_KINDS
+from companion.core.choices import COST_PROFILES, PLANNER_KINDS
 from companion.perception.cli import WEIGHTS_DIR
+from mission.model import MISSION_ALTITUDE_M
+from simtools.evaluation.choices import GATES, PRIORS, SEGMENTATIONS
 
 
 def default_worlds() -> list[Path]:
@@ -62,13 +64,13 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     plan.add_argument("--start", type=_point, required=True, metavar="NORTH,EAST")
     plan.add_argument("--goal", type=_point, required=True, metavar="NORTH,EAST")
     plan.add_argument("--planner", choices=PLANNER_KINDS, default="hierarchical")
-    plan.add_argument("--cost-profile", default="default")
+    plan.add_argument("--cost-profile", choices=COST_PROFILES, default="default")
     plan.add_argument("--out", type=Path, required=True)
     plan.add_argument("--max-time-s", type=float, default=400.0)
     plan.add_argument(
         "--altitude-m",
         type=float,
-        default=20.0,
+        default=MISSION_ALTITUDE_M,
         help="flight altitude above ground; taller structures (less a margin) are obstacles",
     )
     plan.add_argument(
@@ -226,17 +228,15 @@ def _add_eval_commands(group: Any) -> None:
         choices=PLANNER_KINDS,
     )
     flights.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1")
-    flights.add_argument("--segmentation", choices=["learned", "oracle"], default="learned")
-    flights.add_argument(
-        "--gate", choices=["learned", "always", "every-k", "overlap"], default="learned"
-    )
+    flights.add_argument("--segmentation", choices=SEGMENTATIONS, default="learned")
+    flights.add_argument("--gate", choices=GATES, default="learned")
     flights.add_argument("--every-k", type=int, default=25, help="for --gate every-k")
     flights.add_argument(
         "--moved-share", type=float, default=0.5, help="for --gate overlap: footprint share"
     )
     flights.add_argument(
         "--prior",
-        choices=["site", "none"],
+        choices=PRIORS,
         default="site",
         help="site: the world's TRUE labels seeded into the map; none: keyframes only",
     )

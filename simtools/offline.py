@@ -21,13 +21,13 @@ from companion.mapping.static import height_obstacles, static_layer
 from companion.planning.bound import BOUND_K, LowerBound, avoided_share, lower_bound
 from companion.planning.dwa_types import DwaConfig
 from companion.planning.planner import PlannerConfig, RecoveryConfig
-from mission.model import Mission, Point
+from mission.model import MISSION_ALTITUDE_M, Mission, Point
 from simtools.simulate import Flight, fly
 
 BoolGrid = npt.NDArray[np.bool_]
 
-DEFAULT_ALTITUDE_M = 20.0
-"""The offline flights' altitude above ground, metres (as :func:`simtools.simulate.fly`)."""
+DEFAULT_ALTITUDE_M = MISSION_ALTITUDE_M
+"""The offline flights' altitude above ground, metres: a mission's default."""
 
 
 def site_planning_map(

@@ -22,6 +22,7 @@ from companion.planning.planner import PlannerConfig, PlannerState
 from companion.runtime.config import AppConfig
 from companion.runtime.steps import Motion, fly_cycle
 from companion.runtime.timebase import PoseEstimate
+from mission.model import MISSION_ALTITUDE_M
 from sitl_mock.dynamics import KinematicLimits, MotionCommand, VehicleState
 from sitl_mock.dynamics import step as dynamics_step
 
@@ -116,7 +117,7 @@ def fly(
     start_ne_m: tuple[float, float],
     goal_ne_m: tuple[float, float],
     cfg: PlannerConfig,
-    altitude_m: float = 20.0,
+    altitude_m: float = MISSION_ALTITUDE_M,
     max_time_s: float = 300.0,
     physics_hz: float = 100.0,
     start_altitude_m: float | None = None,

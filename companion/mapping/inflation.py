@@ -14,7 +14,6 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core.grid import GridSpec
-from companion.errors import ConfigError
 from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import CostProfile
 from companion.mapping.fusion import CostMap
@@ -61,21 +60,3 @@ def to_planning_map(cmap: CostMap, profile: CostProfile, config: CostMapConfig) 
     return planning_map_from_cost(
         cmap.grid, cost, cmap.static_obstacles | obstacle, shadow, profile, config
     )
-
-
-def planning_map_from_labels(
-    labels: npt.NDArray[np.integer],
-    grid: GridSpec,
-    profile: CostProfile,
-    config: CostMapConfig,
-    static_obstacles: BoolGrid | None = None,
-) -> PlanningMap:
-    """A fully known site map: one class per cell (rows north, cols east)."""
-    if labels.shape != (grid.rows, grid.cols):
-        raise ConfigError("labels", f"shape {labels.shape} != grid ({grid.rows}, {grid.cols})")
-    cost = profile.cost_of(labels)
-    obstacles = np.isin(labels, sorted(profile.obstacle_classes))
-    if static_obstacles is not None:
-        obstacles = obstacles | static_obstacles
-    shadow = np.isin(labels, sorted(profile.shadow_classes))
-    return planning_map_from_cost(grid, cost, obstacles, shadow, profile, config)

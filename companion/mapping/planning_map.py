@@ -12,7 +12,6 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -95,10 +94,3 @@ def map_changed_fraction(old: PlanningMap, new: PlanningMap, cost_tolerance: flo
         return 1.0
     changed = (np.abs(old.cost - new.cost) > cost_tolerance) | (old.obstacles != new.obstacles)
     return float(changed.mean())
-
-
-def to_png(pmap: PlanningMap, path: str) -> None:
-    """Cost as a colour map (north up), obstacles black."""
-    img = cv2.applyColorMap((np.clip(pmap.cost, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET)
-    img[pmap.obstacles] = 0
-    cv2.imwrite(path, np.flipud(img))

@@ -26,6 +26,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+from companion.exit_codes import EXIT_ABORTED
 from companion.mqtt.messages import Topics
 from companion.mqtt.operator import (
     EXIT_OK,
@@ -36,8 +37,6 @@ from companion.mqtt.operator import (
     run_handler,
 )
 
-EXIT_ABORTED = 4
-"""A followed mission that ended ``aborted`` (the companion's own exit code for it)."""
 END_EXIT_CODES = {"done": EXIT_OK, "aborted": EXIT_ABORTED}
 """Exit code by the ``to_state`` of a mission's last transition."""
 NOT_FLOWN_EXIT_CODES = {"not_started": EXIT_REFUSED, "not_flown": EXIT_ABORTED}

@@ -8,7 +8,6 @@ lockstep evaluation and the demo build their flights with these.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -107,10 +106,11 @@ def mission_profile(mission: Mission) -> CostProfile:
 
 def mission_app_config(config: AppConfig, mission: Mission) -> AppConfig:
     """``config`` with the mission's failsafe settings over its own."""
-    overrides: dict[str, Any] = dict(mission.failsafe.overrides())
+    overrides = mission.failsafe.overrides()
     if not overrides:
         return config
-    return replace(config, failsafe=replace(config.failsafe, **overrides))
+    # The same merge mission control checks at upload (FailsafeConfig.with_overrides).
+    return replace(config, failsafe=config.failsafe.with_overrides(overrides))
 
 
 __all__ = [

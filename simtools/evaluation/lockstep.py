@@ -54,6 +54,7 @@ from companion.runtime.mission_setup import (
 )
 from companion.runtime.steps import fly_cycle, perception_step
 from mission.model import Mission, validate_mission
+from simtools.evaluation.choices import GATES, SEGMENTATIONS
 from simtools.evaluation.metrics import TrackScore, corridor_mask, map_error, score_track
 from simtools.simulate import estimated_pose, motion_command
 from sitl_mock.drift import Placement, VisualDrift
@@ -65,8 +66,10 @@ from sitl_mock.render import CameraEffects, render
 Array = npt.NDArray[np.float64]
 Segment = Callable[[npt.NDArray[np.uint8]], npt.NDArray[np.uint8]]
 
-GATES = ("learned", "always", "every-k", "overlap")
-SEGMENTATIONS = ("learned", "oracle")
+EVAL_ALTITUDE_M = 25.0
+"""The evaluation's altitude, metres: above a mission's default
+(``mission.model.MISSION_ALTITUDE_M``, 20 m) on purpose, as the evaluation's recorded
+tables were flown; changing it moves every one of them."""
 MAP_ERROR_RADIUS_M = 15.0
 """The map is scored over cells within this many metres of the true track (the ground
 the camera saw from 25 m: its footprint is about 35 x 26 m)."""
@@ -126,7 +129,7 @@ class FlightSetup:
     profile: str | None = None
     objective: str = "progress"
     discount_per_s: float | None = None
-    altitude_m: float = 25.0
+    altitude_m: float = EVAL_ALTITUDE_M
     cruise_m_s: float = PLANNER_CRUISE_M_S
     goal_tolerance_m: float = 3.0
     camera_hz: float = 10.0

@@ -70,9 +70,9 @@ def _put(doc: Any, path: tuple[Any, ...], value: Any, delete: bool) -> None:
 
 @st.composite
 def mutated_documents(draw: st.DrawFn) -> dict[str, Any]:
-    """The valid corpus document with 1-6 values anywhere replaced, deleted or added."""
+    """The valid corpus document with 0-6 values anywhere replaced, deleted or added."""
     doc = copy.deepcopy(VALID_DOCUMENT)
-    for _ in range(draw(st.integers(1, 6))):
+    for _ in range(draw(st.integers(0, 6))):
         places = _paths(doc)
         how = draw(st.sampled_from(["replace", "delete", "add"]))
         if how == "add" or not places:
@@ -86,6 +86,9 @@ def mutated_documents(draw: st.DrawFn) -> dict[str, Any]:
 
 
 def _check(payload: bytes, doc: Any | None) -> None:
+    if doc == VALID_DOCUMENT:  # unmutated: a reader that refuses everything fails here
+        assert isinstance(parse_mission_payload(payload), Mission)
+        return
     try:
         mission = parse_mission_payload(payload)
     except MissionRejected as exc:

@@ -43,7 +43,7 @@ def test_rendered_patch_marks_the_right_cells(pose: Pose, mount_pitch_deg: float
     near = (n >= n0 - 0.5) & (n < n1 + 0.5) & (e >= e0 - 0.5) & (e < e1 + 0.5)
     assert marked.sum() > 0.8 * (truth & seen).sum()
     assert not (marked & ~near).any(), "marked cells more than one cell from the patch"
-    assert not (truth & seen & ~marked).any() or (truth & seen & ~marked).sum() <= 2
+    assert (truth & seen & ~marked).sum() <= 2
 
 
 # Hand-worked fusion. A nadir camera 15 m above cell (20, 20) sees about 21 m x 16 m
