@@ -11,10 +11,8 @@ exact in binary (the boundaries are compared exactly).
 from __future__ import annotations
 
 import asyncio
-import math
 from collections.abc import Iterator
 from dataclasses import replace
-from typing import Any, cast
 
 import pytest
 
@@ -22,33 +20,13 @@ from companion.runtime.app import Application
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.config import AppConfig, FailsafeConfig
 from companion.runtime.mission_runner import Phase
-from companion.runtime.run_types import RunOptions
-from companion.runtime.steps import Command
 from companion.runtime.timebase import AttitudeSample, PositionSample
-from mission.model import parse_mission
-
-MISSION_YAML = """
-name: setpoint-policy
-altitude_m: 15.0
-cruise_m_s: 3.0
-planner: semantic-dwa
-cost_profile: default
-goal: {north_m: 30.0, east_m: 20.0}
-end_action: hold
-"""
+from tests.companion.runtime.helpers import command, make_app
 
 TTL_S = 0.25  # exact in binary
 CAMERA_ZERO_S = 0.5
 NOW_S = 100.0
 TINY_S = 2.0**-20  # about 1 microsecond, exact
-
-
-def make_app(config: AppConfig) -> Application:
-    """An Application with stand-ins for everything setpoint_for does not touch."""
-    mission = parse_mission(MISSION_YAML)
-    options = RunOptions("udpin://127.0.0.1:1", "unused-camera", mission, config)
-    nothing = cast(Any, None)
-    return Application(options, nothing, nothing, nothing, nothing, None, None)
 
 
 @pytest.fixture
@@ -75,10 +53,6 @@ def at_altitude(app: Application, altitude_m: float, t_s: float = 10.0) -> None:
     """A pose sample pair at ``altitude_m`` above home (vehicle time ``t_s``)."""
     app.poses.add_position(PositionSample(t_s, 5.0, 5.0, -altitude_m, 0.0, 0.0, 0.0))
     app.poses.add_attitude(AttitudeSample(t_s, 0.0, 0.0, 0.3, 0.0))
-
-
-def command(forward_m_s: float, yaw_deg_s: float, issued_s: float) -> Command:
-    return Command(forward_m_s, math.radians(yaw_deg_s), issued_s, admissible=True)
 
 
 def fresh(app: Application, forward_m_s: float = 2.5, yaw_deg_s: float = 12.0) -> None:

@@ -17,7 +17,7 @@ from companion.runtime.config import AppConfig
 from companion.runtime.mission_runner import Phase
 from companion.runtime.steps import altitude_hold_down_m_s, motion_of, planner_vehicle
 from companion.runtime.timebase import AttitudeSample, PoseEstimate, PositionSample
-from tests.companion.runtime.test_setpoint_policy import command, make_app
+from tests.companion.runtime.helpers import command, make_app
 
 
 def decision(speed_m_s: float, yawrate_rad_s: float, reason: str | None) -> DwaResult:
