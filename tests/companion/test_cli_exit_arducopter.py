@@ -25,11 +25,6 @@ needs_arducopter = pytest.mark.skipif(
     reason=f"no ArduCopter SITL binary at {BINARY} (shared/ beside the clone)",
 )
 
-# 12 m north at 5 m, then hover there: done without waiting for a landing.
-SHORT_HOLD = (
-    "name: exit-done\naltitude_m: 5\ncruise_m_s: 4\ngoal: [12, 0]\ngoal_tolerance_m: 2\n"
-    "end_action: hold\n"
-)
 # 150 m north; the SITL battery falls about 1 % every 5 s in flight, so the
 # companion's low-battery failsafe at 94.9 % sends it home in the transit.
 VERY_FAR = FAR.replace("goal: [50, 0]", "goal: [150, 0]")
@@ -45,12 +40,8 @@ async def exit_arducopter(tmp_path: Path) -> AsyncIterator[str]:
         yield f"tcpout://127.0.0.1:{sitl.ports.serial0}"
 
 
-@needs_arducopter
-async def test_a_mission_that_ends_done_exits_0(tmp_path: Path, exit_arducopter: str) -> None:
-    video = str(looping_video(tmp_path / "v.avi"))
-    done = await asyncio.to_thread(companion_run, tmp_path, SHORT_HOLD, exit_arducopter, video)
-    assert_exited(done, 0)
-    assert done.stdout.splitlines()[-1].startswith("mission=done reached=true")
+# A mission that ends done exits 0 against ArduCopter in the flights of
+# tests/simtools/test_arducopter_flights.py (each asserts the exit code).
 
 
 @needs_arducopter

@@ -204,22 +204,15 @@ async def fly_one_mission(tmp_path: Path, mission_path: Path) -> tuple[int, Flig
     return code, facts, time.monotonic() - started
 
 
-@pytest.mark.timeout(420)
-async def test_one_mission_mode_flies_a_goal_mission_on_arducopter(tmp_path: Path) -> None:
-    path = write_mission(tmp_path, "sitl-goal")
-    code, facts, wall_s = await fly_one_mission(tmp_path, path)
-    log = (tmp_path / "rig" / "companion.log").read_text()
-    summary = check_flight(facts, load_mission(path), tmp_path / "rig")
-    assert code == 0, log[-3000:]
-    print(f"one-mission goal flight: {wall_s:.0f} s wall, {summary}")
-
-
+# One-mission mode flies the waypoint mission (every target on the way to the goal,
+# which covers a goal-only mission); the service flies a goal-only one over MQTT. Each
+# SITL flight costs about 100 s of CI's 30 minutes, 43 s of it the autopilot's boot.
 @pytest.mark.timeout(420)
 async def test_one_mission_mode_flies_a_waypoint_mission_on_arducopter(tmp_path: Path) -> None:
     path = write_mission(tmp_path, "sitl-waypoints", WAYPOINTS_NE_M)
     code, facts, wall_s = await fly_one_mission(tmp_path, path)
     summary = check_flight(facts, load_mission(path), tmp_path / "rig")
-    assert code == 0
+    assert code == 0, (tmp_path / "rig" / "companion.log").read_text()[-3000:]
     print(f"one-mission waypoint flight: {wall_s:.0f} s wall, {summary}")
 
 
