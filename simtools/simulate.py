@@ -121,16 +121,18 @@ def fly(
     max_time_s: float = 300.0,
     physics_hz: float = 100.0,
     start_altitude_m: float | None = None,
+    app: AppConfig | None = None,
 ) -> Flight:
-    """Fly from start to goal at ``altitude_m`` (held by the app's altitude hold; the
-    flight starts at ``start_altitude_m``, None: at ``altitude_m``); stop at the goal
-    or at ``max_time_s``.
+    """Fly from start to goal at ``altitude_m`` (held by the app's altitude hold, with
+    ``app``'s gain and climb cap; None: the app's defaults; the flight starts at
+    ``start_altitude_m``, None: at ``altitude_m``); stop at the goal or at
+    ``max_time_s``.
 
     The compute-budget controller is switched off (the configured sample count is
     used every cycle) so that a flight repeats exactly, whatever the machine's load.
     """
     cfg = replace(cfg, adapt_budget=False)
-    app = AppConfig()  # the app's altitude hold (gain and climb cap)
+    app = app or AppConfig()
     limits = KinematicLimits(
         max_speed_xy_m_s=cfg.dwa.max_speed_m_s + 1.0, yawspeed_max_rad_s=cfg.dwa.max_yawrate_rad_s
     )
