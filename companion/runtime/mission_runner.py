@@ -26,7 +26,7 @@ from typing import Any
 
 from companion.errors import CompanionError
 from companion.runtime.autopilot import BodyVelocity
-from companion.runtime.config import FailsafeConfig
+from companion.runtime.config import START_BATTERY_MARGIN_PCT, FailsafeConfig
 from companion.runtime.mission_types import Interrupt, MissionHost, Phase
 from mission.model import Mission
 
@@ -292,7 +292,7 @@ class MissionRunner:
 
         await self._until("first camera frame through perception", seeing, 30.0)
         low = self.failsafe.low_battery_pct
-        if host.battery_pct is not None and host.battery_pct <= low + 5.0:
+        if host.battery_pct is not None and host.battery_pct <= low + START_BATTERY_MARGIN_PCT:
             raise CompanionError(f"battery at {host.battery_pct:.0f} %: too low to start")
         home = await self._step("home position", autopilot.home(), 10.0)
         self.failsafe_params = await self._step(
