@@ -224,18 +224,14 @@ class MqttBridge:
             props = message.properties
             response_topic = getattr(props, "ResponseTopic", None) if props else None
             correlation = getattr(props, "CorrelationData", None) if props else None
-            ack: MissionAck | CommandAck
-            if topic == self.topics.upload:
-                fixed = self.topics.mission_ack
-            elif topic == self.topics.command:
-                fixed = self.topics.command_ack
-            else:
+            if topic not in (self.topics.upload, self.topics.command):
                 continue
+            upload = topic == self.topics.upload
+            fixed = self.topics.mission_ack if upload else self.topics.command_ack
+            ack: MissionAck | CommandAck
             try:
-                if topic == self.topics.upload:
-                    ack = await self.control.upload(bytes(data))
-                else:
-                    ack = self._command(bytes(data))
+                request = bytes(data)
+                ack = await self.control.upload(request) if upload else self._command(request)
             except Exception as exc:
                 # A request the bridge could not handle is refused, loudly, and the
                 # bridge lives on: it shares the task group of the flight in progress.
@@ -243,7 +239,7 @@ class MqttBridge:
                 reason = f"internal error: {exc.__class__.__name__}"
                 ack = (
                     MissionAck(False, None, None, (FieldErrorInfo("<document>", reason),))
-                    if topic == self.topics.upload
+                    if upload
                     else CommandAck(None, False, reason)
                 )
             body = encode(ack)
