@@ -24,6 +24,12 @@ class PlannerWeights(BaseModel):
     speed: Number | None = Field(
         default=None, ge=0.0, le=1000.0, description="cost-metres, 0..1 score"
     )
+    view: Number | None = Field(
+        default=None,
+        ge=0.0,
+        le=1000.0,
+        description="cost-metres, 0..1 score (unseen route ground out of view)",
+    )
     exposure: Number | None = Field(
         default=None,
         ge=0.0,

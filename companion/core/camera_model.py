@@ -166,3 +166,16 @@ def ground_to_image_homography(pose: Pose, camera: CameraModel) -> Array:
     # x_cam = R (p - c) with p = (n, e, 0): columns for n, e and the constant.
     m = np.column_stack([r_cam_map[:, 0], r_cam_map[:, 1], -r_cam_map @ c])
     return np.asarray(k @ m, dtype=np.float64)
+
+
+def footprint_ahead_m(
+    camera: CameraModel, altitude_m: float, max_range_m: float = 500.0
+) -> tuple[float, float]:
+    """Where the image's centre column meets level ground ahead of a level vehicle at
+    ``altitude_m``: (near, far) metres along the heading (negative: behind). ``far`` is
+    ``max_range_m`` when the top of the column looks at or above the horizon."""
+    u = np.full(2, (camera.width_px - 1) / 2.0)
+    v = np.array([0.0, camera.height_px - 1.0])
+    ne, valid = ground_intersections(u, v, Pose(0.0, 0.0, -altitude_m), camera, max_range_m)
+    ahead = np.where(valid, ne[:, 0], max_range_m)
+    return float(ahead.min()), float(ahead.max())

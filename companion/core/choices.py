@@ -49,6 +49,11 @@ GateKind = Literal["learned", "always"]
 (segment every frame). The evaluation compares more (``simtools.evaluation``)."""
 GATE_KINDS: tuple[GateKind, ...] = get_args(GateKind)
 
+UnseenCost = Literal["seen-mean", "prior"]
+"""How the map prices never-seen ground (``costmap.unseen_cost``): ``seen-mean`` the
+running mean of what has been seen on this site, ``prior`` a flat base rate."""
+UNSEEN_COSTS: tuple[UnseenCost, ...] = get_args(UnseenCost)
+
 __all__ = [
     "COST_PROFILES",
     "END_ACTIONS",
@@ -57,6 +62,7 @@ __all__ = [
     "LOW_BATTERY_ACTIONS",
     "PLANNER_KINDS",
     "SEGMENTATION_BACKENDS",
+    "UNSEEN_COSTS",
     "CostProfileName",
     "EndAction",
     "GateKind",
@@ -64,4 +70,5 @@ __all__ = [
     "LowBatteryAction",
     "PlannerKind",
     "SegmentationBackend",
+    "UnseenCost",
 ]

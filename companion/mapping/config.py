@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from companion.core.choices import UNSEEN_COSTS, UnseenCost
 from companion.errors import ConfigError
 
 
@@ -18,8 +19,17 @@ class CostMapConfig:
     """How observations are fused and the planning map is made from them.
 
     Attributes:
-        prior_cost: cost assumed for unseen ground, 0..1.
-        prior_weight: how many observations the prior is worth.
+        prior_cost: the base rate: the cost expected of ground on a site of which
+            nothing has been seen yet, 0..1.
+        prior_weight: how many observations the expected cost is worth in a cell that
+            has been seen (it pulls a cell seen once toward the expectation).
+        unseen_cost: how never-seen cells are priced
+            (:func:`companion.mapping.inflation.unseen_price`):
+            ``seen-mean`` the running mean cost of the cells seen so far, pulled toward
+            ``prior_cost`` by ``seen_mean_cells`` pseudo-cells; ``prior`` the flat
+            ``prior_cost``.
+        seen_mean_cells: how many cells' worth of evidence the base rate is in the
+            running mean (cells; 0 trusts the first cell seen).
         half_life_s: evidence half-life; None keeps evidence for ever.
         pixel_stride: project every n-th pixel in each direction.
         max_range_m: ignore ground farther than this from the camera.
@@ -34,6 +44,8 @@ class CostMapConfig:
 
     prior_cost: float = 0.5
     prior_weight: float = 1.0
+    unseen_cost: UnseenCost = "seen-mean"
+    seen_mean_cells: float = 400.0
     half_life_s: float | None = 120.0
     pixel_stride: int = 4
     max_range_m: float = 150.0
@@ -46,6 +58,10 @@ class CostMapConfig:
             raise ConfigError("costmap.prior_cost", "must be in [0, 1]")
         if not self.prior_weight > 0:
             raise ConfigError("costmap.prior_weight", "must be > 0")
+        if self.unseen_cost not in UNSEEN_COSTS:
+            raise ConfigError("costmap.unseen_cost", f"must be one of {', '.join(UNSEEN_COSTS)}")
+        if not self.seen_mean_cells >= 0:
+            raise ConfigError("costmap.seen_mean_cells", "must be >= 0")
         if self.half_life_s is not None and not self.half_life_s > 0:
             raise ConfigError("costmap.half_life_s", "must be > 0 or None")
         if self.pixel_stride < 1:

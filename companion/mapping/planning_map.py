@@ -27,7 +27,9 @@ class PlanningMap:
 
     ``obstacles`` is already inflated by ``inflation_m`` (metres); ``clearance_m``
     is the distance to the nearest raw obstacle, so a point is inside the
-    inflated zone exactly when its clearance is below ``inflation_m``.
+    inflated zone exactly when its clearance is below ``inflation_m``. ``seen``
+    marks the cells the camera (or a site map) has given evidence of; None: every
+    cell is known (a map made from labels). Unseen cells hold ``unseen_cost``.
     """
 
     grid: GridSpec
@@ -35,10 +37,16 @@ class PlanningMap:
     obstacles: BoolGrid
     clearance_m: F32
     inflation_m: float = 0.0
+    seen: BoolGrid | None = None
+    unseen_cost: float = 0.5
 
     def __post_init__(self) -> None:
         for arr in (self.cost, self.obstacles, self.clearance_m):
             arr.setflags(write=False)
+        if self.seen is not None:
+            if self.seen.shape != self.cost.shape:
+                raise ValueError(f"PlanningMap.seen: shape {self.seen.shape} != grid")
+            self.seen.setflags(write=False)
 
     @functools.cached_property
     def derived(self) -> dict[Any, Any]:

@@ -13,7 +13,7 @@ from types import MappingProxyType
 
 from companion.planning.defaults import PLANNER_CRUISE_M_S, SEMANTIC_K
 
-CRITIC_NAMES = ("progress", "exposure", "heading", "clearance", "speed", "paper_cost")
+CRITIC_NAMES = ("progress", "exposure", "heading", "clearance", "speed", "paper_cost", "view")
 """Every critic's name, in the order the critics table runs them."""
 
 REJECTING = frozenset({"clearance"})
@@ -35,6 +35,7 @@ class CriticWeights:
     clearance: float = 0.0
     speed: float = 0.0
     paper_cost: float = 0.0
+    view: float = 0.0
 
     def __post_init__(self) -> None:
         for name in CRITIC_NAMES:
@@ -57,6 +58,10 @@ def exposure_weight(k: float, max_speed_m_s: float) -> float:
     return k * max_speed_m_s
 
 
+VIEW_WEIGHT = 2.0
+"""The view critic's weight, cost-metres for a rollout that shows none of the unseen
+route ahead against one that shows all of it (the heading critic's size)."""
+
 # k = SEMANTIC_K (20), v_max = PLANNER_CRUISE_M_S (4 m/s): 80. A DwaConfig without
 # explicit weights derives it from its own max_speed_m_s, and PlannerConfig from its
 # global planner's k (:func:`objective_weights`).
@@ -66,6 +71,7 @@ PROGRESS_WEIGHTS = CriticWeights(
     heading=2.0,
     clearance=2.0,
     speed=1.0,
+    view=VIEW_WEIGHT,
 )
 # The paper's a, b, c (as the earlier planner had them) and e per step of the sum.
 PAPER_WEIGHTS = CriticWeights(heading=1.0, clearance=0.2, speed=0.6, paper_cost=0.05)

@@ -29,7 +29,10 @@ terms are commensurable and the weights are plain factors:
 * ``clearance`` – rejects rollouts that enter the inflated zone around
   obstacles (the map's one inflation radius) or cannot brake before it;
   otherwise 1 - min(clearance, cap) / cap, 0..1;
-* ``speed`` – 1 - v / v_max, 0..1, a tie-breaker toward flying.
+* ``speed`` – 1 - v / v_max, 0..1, a tie-breaker toward flying;
+* ``view`` – 1 - the share of the route's unseen ground ahead that the camera's
+  footprint covers at the rollout's end, 0..1 (:mod:`companion.planning.view`):
+  headings that show the ground before the vehicle gets there.
 
 The ``paper`` objective is the paper's G = a H + b D + c Vel + e C, written as
 a cost: a (1 - H) + b (1 - D) + c (1 - Vel) + e C with
@@ -55,6 +58,7 @@ import numpy.typing as npt
 from companion.planning.critic_weights import CRITIC_NAMES
 from companion.planning.dwa_types import DwaConfig, DwaState, Rollouts
 from companion.planning.global_planner import CostToGo
+from companion.planning.view import in_view
 
 Array = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
@@ -76,6 +80,8 @@ class CriticInputs:
         ahead: without a field and with a lookahead, the lookahead to-go measure
             (cost-metres) at each rollout's end and here
             (:func:`companion.planning.dwa.lookahead_togo`); None: plain distance.
+        route_unseen_ne_m: (K, 2) points of the route ahead the map has not seen, metres
+            (:mod:`companion.planning.view`); None or empty: nothing for the view critic.
     """
 
     state: DwaState
@@ -87,6 +93,7 @@ class CriticInputs:
     clearance_here_m: float
     inflation_m: float
     ahead: tuple[Array, float] | None = None
+    route_unseen_ne_m: Array | None = None
 
 
 Critic = Callable[["Rollouts", CriticInputs, "DwaConfig"], Array]
@@ -166,6 +173,17 @@ def speed(rolls: Rollouts, inp: CriticInputs, cfg: DwaConfig) -> Array:
     return np.asarray(1.0 - rolls.speed_m_s / cfg.max_speed_m_s, dtype=np.float64)
 
 
+def view(rolls: Rollouts, inp: CriticInputs, cfg: DwaConfig) -> Array:
+    """1 - the share of the unseen route ahead inside the camera's footprint at the
+    rollout's end, 0..1; 0 for every rollout when nothing on the route is unseen."""
+    pts = inp.route_unseen_ne_m
+    n = len(rolls.speed_m_s)
+    if pts is None or len(pts) == 0 or not cfg.view.enabled:
+        return np.zeros(n)
+    share = in_view(rolls.positions_ne_m[:, -1, :], rolls.yaw_rad[:, -1], pts, cfg.view)
+    return np.asarray(1.0 - share, dtype=np.float64)
+
+
 CRITICS: Mapping[str, Critic] = MappingProxyType(
     {
         "progress": progress,
@@ -174,6 +192,7 @@ CRITICS: Mapping[str, Critic] = MappingProxyType(
         "clearance": clearance,
         "speed": speed,
         "paper_cost": paper_cost,
+        "view": view,
     }
 )
 """Every critic by name; an objective is a weight per name."""

@@ -22,6 +22,7 @@ DWA (the paper's baseline) is the same planner with the semantic critic off
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +40,8 @@ from companion.planning.dwa_types import (
     Window,
 )
 from companion.planning.global_planner import CostToGo
+from companion.planning.seen_ahead import bound_speeds, seen_ahead_m
+from companion.planning.view import route_ahead, unseen_points
 
 Array = npt.NDArray[np.float64]
 
@@ -95,6 +98,7 @@ def gather(
     goal_ne_m: tuple[float, float],
     field: CostToGo | None,
     cfg: DwaConfig | None = None,
+    route_ne_m: Array | None = None,
 ) -> CriticInputs:
     """The critics' inputs: clearance and cost at every rollout point in one gather,
     and (``cfg`` given, no field, a lookahead and a progress critic) the lookahead
@@ -110,6 +114,9 @@ def gather(
         and cfg.critic_weights.progress > 0
     ):
         ahead = lookahead_togo(state, rolls, pmap, goal_ne_m, cfg)
+    unseen = None
+    if cfg is not None and route_ne_m is not None and cfg.view.enabled and cfg.critic_weights.view:
+        unseen = unseen_points(pmap, route_ahead(route_ne_m, cfg.view))
     return CriticInputs(
         state,
         target_ne_m,
@@ -120,6 +127,7 @@ def gather(
         float(here_clear[0]),
         pmap.inflation_m,
         ahead,
+        unseen,
     )
 
 
@@ -259,6 +267,7 @@ def plan(
     arrive: bool = False,
     goal_ne_m: tuple[float, float] | None = None,
     field: CostToGo | None = None,
+    route_ne_m: Array | None = None,
 ) -> DwaResult:
     """One DWA cycle toward ``target_ne_m`` (metres).
 
@@ -266,7 +275,8 @@ def plan(
     progress critic measures against when there is no ``field`` (the global
     planner's cost-to-go); ``samples`` overrides the configured count (the
     budget controller uses it); ``arrive`` caps speed so that the vehicle can
-    stop at the target.
+    stop at the target; ``route_ne_m`` (M, 2 metres: the global path ahead, or the
+    line to the goal) is what the view critic looks for unseen ground on (None: none).
     """
     goal = target_ne_m if goal_ne_m is None else goal_ne_m
     cap = None
@@ -275,9 +285,32 @@ def plan(
         cap = max(0.3, math.sqrt(2.0 * cfg.max_accel_m_s2 * 0.5 * dist))
     window = dynamic_window(state, cfg, cap)
     v, w = sample_controls(window, samples or cfg.samples)
+    limit = None
+    if cfg.seen.enabled:
+        v, limit = bound_speeds(
+            v,
+            w,
+            window.min_speed_m_s,
+            pmap,
+            state.north_m,
+            state.east_m,
+            state.yaw_rad,
+            cfg.dt_s,
+            cfg.max_accel_m_s2,
+            cfg.seen,
+        )
     rolls = rollout(state, v, w, cfg)
-    inputs = gather(state, rolls, pmap, target_ne_m, goal, field, cfg)
-    return choose(rolls, score(rolls, inputs, cfg), cfg)
+    inputs = gather(state, rolls, pmap, target_ne_m, goal, field, cfg, route_ne_m)
+    decision = choose(rolls, score(rolls, inputs, cfg), cfg)
+    if limit is None:
+        return decision
+    ahead = seen_ahead_m(pmap, state.north_m, state.east_m, np.array([state.yaw_rad]), cfg.seen)
+    k = decision.chosen_index
+    return replace(
+        decision,
+        seen_ahead_m=float(ahead[0]),
+        speed_limit_m_s=float(limit[k]) if k >= 0 else None,
+    )
 
 
 def adapt_samples(

@@ -13,6 +13,8 @@ import numpy.typing as npt
 from companion.errors import ConfigError
 from companion.planning.critic_weights import OBJECTIVES, CriticWeights, objective_weights
 from companion.planning.defaults import PLANNER_CRUISE_M_S, SEMANTIC_K
+from companion.planning.seen_ahead import SeenSpeedConfig
+from companion.planning.view import ViewConfig
 
 Array = npt.NDArray[np.float64]
 
@@ -39,6 +41,9 @@ class DwaConfig:
             :attr:`PlannerConfig.local` sets it to the global planner's k).
         lookahead_blocked_cost: the cost a continuation metre in the inflated zone or
             off the map counts as (above the costliest ground, 1).
+        seen: the speed bound from the ground seen ahead
+            (:mod:`companion.planning.seen_ahead`; braking at ``max_accel_m_s2``).
+        view: the camera's footprint for the view critic (:mod:`companion.planning.view`).
     """
 
     max_speed_m_s: float = PLANNER_CRUISE_M_S
@@ -60,6 +65,8 @@ class DwaConfig:
     lookahead_step_m: float = 2.0
     lookahead_k: float = SEMANTIC_K
     lookahead_blocked_cost: float = 2.0
+    seen: SeenSpeedConfig = field(default_factory=SeenSpeedConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
 
     def __post_init__(self) -> None:
         positive = (
@@ -103,17 +110,23 @@ class DwaConfig:
 
     @property
     def plain(self) -> DwaConfig:
-        """The paper's baseline: the same planner without its semantic critic."""
+        """The paper's baseline: the same planner without its semantic critic (nor the
+        view critic and the bound from the ground seen ahead, which only the semantic
+        planners have)."""
         return replace(
             self,
-            weights=replace(self.critic_weights, exposure=0.0, paper_cost=0.0),
+            weights=replace(self.critic_weights, exposure=0.0, paper_cost=0.0, view=0.0),
             lookahead_m=0.0,
+            seen=replace(self.seen, enabled=False),
         )
 
     @property
     def without_exposure(self) -> DwaConfig:
-        """The same critics with exposure off (a recovery that commits to a crossing)."""
-        return self.plain
+        """The same critics with exposure off (a recovery that commits to a crossing);
+        the view critic and the bound from the ground seen ahead stay."""
+        plain = self.plain
+        weights = replace(plain.critic_weights, view=self.critic_weights.view)
+        return replace(plain, seen=self.seen, weights=weights)
 
 
 @dataclass(frozen=True)
@@ -175,6 +188,9 @@ class DwaResult:
     else why the vehicle is told to stop, and ``rejected_by`` counts, per
     critic, the samples it rejected (as Nav2's "no valid trajectories").
     ``exposure_cost_s`` is the chosen rollout's discounted cost-seconds.
+    ``seen_ahead_m``: metres of seen ground along the vehicle's heading now, and
+    ``speed_limit_m_s`` the bound it set on the chosen sample's speed
+    (:mod:`companion.planning.seen_ahead`); None when the bound is off.
     """
 
     speed_m_s: float
@@ -187,3 +203,5 @@ class DwaResult:
     reason: str | None = None
     exposure_cost_s: float = 0.0
     rejected_by: dict[str, int] = field(default_factory=dict)
+    seen_ahead_m: float | None = None
+    speed_limit_m_s: float | None = None

@@ -46,6 +46,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from companion.core.choices import PLANNER_KINDS as KINDS
 from companion.errors import ConfigError
 from companion.mapping.planning_map import PlanningMap, map_changed_fraction
@@ -57,6 +59,7 @@ from companion.planning.global_planner import (
     GlobalConfig,
     GlobalPath,
     lookahead_point,
+    path_ahead,
     path_from,
     plan_path,
 )
@@ -371,9 +374,16 @@ def _decide(
     """Step 3: the local planner's decision toward the target, or a turn in place
     (:func:`companion.planning.recovery.turn_in_place`), and whether it spins."""
     v, goal = inputs.vehicle, inputs.goal_ne_m
+    here = (v.north_m, v.east_m)
+    if path is not None and path.found:
+        route = path_ahead(path, here, local.view.route_m)
+    else:
+        route = np.array([here, goal], dtype=np.float64)
     if level == 3:
         # Back off: distance to the point is the progress, no field, no arrival.
-        decision = plan(v, inputs.pmap, target, local, samples=samples, goal_ne_m=target)
+        decision = plan(
+            v, inputs.pmap, target, local, samples=samples, goal_ne_m=target, route_ne_m=route
+        )
     else:
         near_goal = math.hypot(target[0] - goal[0], target[1] - goal[1]) < 1e-6
         decision = plan(
@@ -385,5 +395,6 @@ def _decide(
             arrive=near_goal,
             goal_ne_m=goal,
             field=active,
+            route_ne_m=route,
         )
     return turn_in_place(decision, v, level, path, target, local, cfg.recovery)

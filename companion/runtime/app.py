@@ -214,7 +214,7 @@ class Application(Flight):
 
     async def _planner(self) -> None:
         loop = asyncio.get_running_loop()
-        cfg = planner_config(self.mission)
+        cfg = planner_config(self.mission, self.camera_model)
         state = PlannerState()
         period = 1.0 / self.config.planner_rate_hz
         next_tick = loop.time()

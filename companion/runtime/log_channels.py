@@ -24,7 +24,10 @@ channel            fields (units in the names; vehicle time in seconds)
                    (uint8 PNG, non-zero = obstacle, same layout; null: none sent)
 ``/planner``       time_s, kind (planner name), forward_m_s, yawspeed_deg_s (chosen command),
                    admissible, reason|null (why not admissible / why held; null: no reason),
-                   cycle_ms, replanned, target_north_m, target_east_m, top (best rollouts:
+                   cycle_ms, replanned, replan_reason? ("" when not replanned),
+                   seen_ahead_m?|null (seen ground along the heading, m) and
+                   speed_limit_m_s?|null (the bound it set; null: bound off),
+                   target_north_m, target_east_m, top (best rollouts:
                    [{forward_m_s, yawspeed_deg_s, total, scores: {critic: value}}])
 ``/mission``       time_s, from_state, to_state, reason
 ``/events``        time_s, kind, severity (``info`` | ``warning`` | ``critical``), message
@@ -166,6 +169,14 @@ SCHEMAS: Mapping[str, JsonSchema] = MappingProxyType(
                 "reason": _field(["string", "null"], "why not admissible or held; null: none"),
                 "cycle_ms": _num("time the cycle took, ms"),
                 "replanned": _field("boolean", "the global path was recomputed this cycle"),
+                "replan_reason": _field("string", "why it was recomputed; empty: it was not"),
+                "seen_ahead_m": _field(
+                    ["number", "null"], "seen ground along the heading, m; null: bound off"
+                ),
+                "speed_limit_m_s": _field(
+                    ["number", "null"],
+                    "speed the seen ground allowed the chosen command, m/s; null: bound off",
+                ),
                 "target_north_m": _num("current target, m north of home"),
                 "target_east_m": _num("current target, m east of home"),
                 "top": _field(
@@ -187,6 +198,10 @@ SCHEMAS: Mapping[str, JsonSchema] = MappingProxyType(
                     },
                 ),
             },
+            # Written since the speed bound; logs from before it have none.
+            "replan_reason",
+            "seen_ahead_m",
+            "speed_limit_m_s",
         ),
         "/mission": _object(
             "companion.MissionTransition",

@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.camera_model import CameraModel, footprint_ahead_m
 from companion.core.grid import GridSpec
 from companion.core.sitemap import World
 from companion.core.taxonomy import class_index
@@ -73,10 +74,27 @@ def seed_with_world(
     )
 
 
-def planner_config(mission: Mission) -> PlannerConfig:
+BLIND_MARGIN_M = 1.0
+"""Added to the camera's near edge for the speed bound's blind strip, metres: the
+vehicle pitches nose-down at cruise, which moves the near edge farther ahead."""
+
+
+def planner_config(mission: Mission, camera: CameraModel | None = None) -> PlannerConfig:
     """The mission's planner at the mission's cruise speed, with its critic weights
-    and exposure discount where it sets them (the others stay the objective's)."""
+    and exposure discount where it sets them (the others stay the objective's).
+    ``camera`` (None: a nadir camera, no blind strip) sets the speed bound's blind strip:
+    the ground between the vehicle and the near edge of the footprint at the mission's
+    altitude (:func:`companion.core.camera_model.footprint_ahead_m`), and the view
+    critic's footprint (None: the view critic scores nothing)."""
     dwa = replace(DwaConfig(), max_speed_m_s=mission.cruise_m_s)
+    if camera is not None:
+        near_m, far_m = footprint_ahead_m(camera, mission.altitude_m)
+        if near_m > 0:
+            dwa = replace(dwa, seen=replace(dwa.seen, blind_m=near_m + BLIND_MARGIN_M))
+        view = replace(
+            dwa.view, near_m=max(near_m, 0.0), far_m=far_m, half_angle_rad=camera.hfov_rad / 2
+        )
+        dwa = replace(dwa, view=view)
     weights = mission.planner_weights
     if weights.discount_per_s is not None:
         dwa = replace(dwa, discount_per_s=weights.discount_per_s)

@@ -28,6 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -46,6 +47,7 @@ from companion.planning.bound import BOUND_K, LowerBound, lower_bound
 from companion.planning.defaults import PLANNER_CRUISE_M_S
 from companion.planning.planner import PlannerConfig, PlannerState
 from companion.runtime.config import AppConfig
+from companion.runtime.log_payloads import planner_payload
 from companion.runtime.mission_setup import (
     mission_grid,
     mission_static_obstacles,
@@ -116,7 +118,9 @@ class FlightSetup:
     cost profile's name (None: the world's preset's when it has one, else ``default``).
     ``discount_per_s`` None keeps the planner's. ``objective``: the local planner's
     (``progress`` or ``paper``). ``start_altitude_m``: where the flight starts, metres
-    above home (None: at ``altitude_m``, the altitude it holds)."""
+    above home (None: at ``altitude_m``, the altitude it holds). ``record_planner``: keep
+    every cycle's ``/planner`` record, as the app logs it
+    (:func:`companion.runtime.log_payloads.planner_payload`), in the result."""
 
     start_ne_m: tuple[float, float]
     goal_ne_m: tuple[float, float]
@@ -137,6 +141,7 @@ class FlightSetup:
     physics_hz: float = 50.0
     max_time_s: float = 300.0
     start_altitude_m: float | None = None
+    record_planner: bool = False
 
     def __post_init__(self) -> None:
         if self.segmentation not in SEGMENTATIONS:
@@ -174,7 +179,8 @@ class FlightResult:
     local cycle per planner period (wall time); ``map_error``: mean absolute cost
     error of the final map against the truth within ``MAP_ERROR_RADIUS_M`` of the
     track; ``wall_s``: the flight's wall time. ``true_altitude_m`` (N,): the true
-    altitude above home, metres, every planner period.
+    altitude above home, metres, every planner period. ``planner_log``: the ``/planner``
+    records when the setup asked for them (``record_planner``), else empty.
     """
 
     setup: FlightSetup
@@ -193,6 +199,7 @@ class FlightResult:
     recoveries: int
     wall_s: float
     true_altitude_m: Array = field(default_factory=lambda: np.zeros(0))
+    planner_log: tuple[dict[str, Any], ...] = ()
 
     @property
     def keyframe_share(self) -> float:
@@ -243,10 +250,13 @@ def mission_for(world: World, setup: FlightSetup, profile: str) -> Mission:
     )
 
 
-def eval_planner_config(mission: Mission, setup: FlightSetup) -> PlannerConfig:
-    """The app's planner configuration for the mission, with the ablation's objective and
-    discount, and the compute-budget controller off (repeatable flights)."""
-    cfg = planner_config(mission)
+def eval_planner_config(
+    mission: Mission, setup: FlightSetup, camera: CameraModel | None = None
+) -> PlannerConfig:
+    """The app's planner configuration for the mission (and ``camera``, as the app's),
+    with the ablation's objective and discount, and the compute-budget controller off
+    (repeatable flights)."""
+    cfg = planner_config(mission, camera)
     dwa = replace(cfg.dwa, objective=setup.objective)
     if setup.discount_per_s is not None:
         dwa = replace(dwa, discount_per_s=setup.discount_per_s)
@@ -328,7 +338,7 @@ def fly(
     pconfig = PerceptionConfig(camera, profile, cm_config)
     pstate = PerceptionState(cmap)
     pmap = to_planning_map(cmap, profile, cm_config)
-    cfg = eval_planner_config(mission, setup)
+    cfg = eval_planner_config(mission, setup, camera)
     goal_local = (mission.goal.north_m, mission.goal.east_m)
 
     limits = KinematicLimits()
@@ -366,6 +376,7 @@ def fly(
     est_pts: list[tuple[float, float]] = []
     altitudes: list[float] = []
     reached = False
+    planner_log: list[dict[str, Any]] = []
 
     for tick in range(max_ticks + 1):
         t = tick * dt
@@ -421,6 +432,8 @@ def fly(
             pose = estimated_pose(truth, est_local, t)
             cycle = fly_cycle(state, pose, pmap, goal_local, cfg, setup.altitude_m, app)
             out = cycle.output
+            if setup.record_planner:
+                planner_log.append(planner_payload(t, cfg.kind, out))
             state = out.state
             cycle_ms.append(out.cycle_s * 1000.0)
             if out.at_goal:
@@ -455,6 +468,7 @@ def fly(
         state.recoveries,
         time.perf_counter() - wall0,
         np.array(altitudes, np.float64),
+        tuple(planner_log),
     )
 
 

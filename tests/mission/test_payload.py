@@ -201,7 +201,7 @@ EVERY_FIELD_CANONICAL = (
     '"goal_tolerance_m":2.0,"id":"hand-1","name":"hand","no_fly":[[{"east_m":30.0,'
     '"north_m":30.0},{"east_m":40.0,"north_m":30.0},{"east_m":40.0,"north_m":40.0},'
     '{"east_m":30.0,"north_m":40.0}]],"planner":"dwa","planner_weights":{"clearance":3.0,'
-    '"discount_per_s":0.5,"exposure":5.0,"heading":2.0,"progress":1.0,"speed":4.0},'
+    '"discount_per_s":0.5,"exposure":5.0,"heading":2.0,"progress":1.0,"speed":4.0,"view":null},'
     '"waypoints":[{"east_m":0.0,"north_m":5.0}]}'
 )
 

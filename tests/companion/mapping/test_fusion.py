@@ -1,6 +1,7 @@
 """Fusion of segmented keyframes into per-cell evidence, and the rolling window."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -70,7 +71,9 @@ def _fuse(frames: list[tuple[int, float]], cfg: CostMapConfig) -> CostMap:
 
 
 def test_two_observations_of_a_cell_fuse_to_the_hand_worked_decaying_mean() -> None:
-    cfg = CostMapConfig(prior_cost=0.3, prior_weight=0.75, half_life_s=10.0, inflation_m=0.0)
+    cfg = CostMapConfig(
+        prior_cost=0.3, prior_weight=0.75, half_life_s=10.0, inflation_m=0.0, unseen_cost="prior"
+    )
     before = empty_costmap(GridSpec(0.0, 0.0, 1.0, 40, 40))
     first = integrate(
         before, _frame(WATER), Pose(20.0, 20.0, -15.0), CameraModel(160, 120), HAND, cfg, 0.0
@@ -134,3 +137,25 @@ def test_rolling_window_keeps_evidence_in_its_world_cells() -> None:
     assert m2.weight[-17:, :].sum() == 0  # entered the window: no evidence yet
     assert not m2.static_obstacles.any()
     assert m1.grid.origin_north_m == 0.0  # input untouched
+
+
+def test_unseen_ground_is_priced_at_the_running_mean_of_what_was_seen() -> None:
+    # One frame of water (cost 0.8 in HAND) over the footprint around (20, 20): n cells
+    # seen, each with observed mean 0.8. With the base rate 0.3 worth 100 cells, the
+    # unseen price is (0.8 n + 0.3 * 100) / (n + 100); a seen cell, with the price worth
+    # 0.5 of an observation: (0.8 + 0.5 price) / 1.5.
+    cfg = CostMapConfig(prior_cost=0.3, prior_weight=0.5, seen_mean_cells=100.0, inflation_m=0.0)
+    cmap = _fuse([(WATER, 0.0)], cfg)
+    n = int((cmap.weight > 0).sum())
+    assert 50 < n < 1600  # the footprint, not the whole grid
+    price = (0.8 * n + 0.3 * 100) / (n + 100)
+    pm = to_planning_map(cmap, HAND, cfg)
+    assert pm.unseen_cost == pytest.approx(price, rel=1e-6)
+    assert pm.cost[0, 0] == pytest.approx(price, rel=1e-6)
+    assert pm.cost[CENTRE] == pytest.approx((0.8 + 0.5 * price) / 1.5, rel=1e-6)
+    assert pm.seen is not None and pm.seen[CENTRE] and not pm.seen[0, 0]
+    flat = to_planning_map(cmap, HAND, replace(cfg, unseen_cost="prior"))
+    assert flat.cost[0, 0] == pytest.approx(0.3)
+    # Nothing seen yet: the base rate.
+    empty = to_planning_map(empty_costmap(cmap.grid), HAND, cfg)
+    assert empty.unseen_cost == pytest.approx(0.3)

@@ -137,7 +137,8 @@ def test_golden_decision():
     heading = 2.0 * abs(math.atan2(math.sin(off), math.cos(off))) / math.pi
     speed = 1.0 * (1.0 - v / 4.0)
     scores = d.best[0].scores
-    assert set(scores) == {"progress", "exposure", "heading", "clearance", "speed"}
+    assert set(scores) == {"progress", "exposure", "heading", "clearance", "speed", "view"}
+    assert scores["view"] == 0.0  # a map made from labels: nothing on any route is unseen
     # rel 1e-6: the map stores cost 0.1 as a float32 (0.1 + 1.5e-9).
     assert scores["exposure"] == pytest.approx(exposure, rel=1e-6)
     assert scores["progress"] == pytest.approx(progress, abs=1e-9)
