@@ -1,5 +1,6 @@
 """A flight's set-up from its mission: the grid, the static obstacles, the cost
-profile, the planner's configuration, the failsafe settings and the site prior.
+profile, the planner's configuration, the failsafe settings, the site prior and the
+obstacles a site map's building heights make at the mission's altitude.
 
 Pure functions of the mission (and, for the prior, a site map); the app, the
 lockstep evaluation and the demo build their flights with these.
@@ -15,9 +16,10 @@ import numpy.typing as npt
 from companion.core.grid import GridSpec
 from companion.core.sitemap import World
 from companion.core.taxonomy import class_index
+from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import CostProfile, get_profile
 from companion.mapping.fusion import CostMap
-from companion.mapping.static import static_layer
+from companion.mapping.static import height_obstacles, static_layer
 from companion.planning.critic_weights import objective_weights
 from companion.planning.dwa_types import DwaConfig
 from companion.planning.global_planner import GlobalConfig
@@ -73,6 +75,22 @@ def seed_with_world(
     )
 
 
+def with_height_obstacles(
+    cmap: CostMap,
+    heights_m: npt.NDArray[np.float32] | None,
+    altitude_m: float,
+    config: CostMapConfig,
+) -> CostMap:
+    """``cmap`` with every cell whose structure reaches within the margin of
+    ``altitude_m`` (metres above home; :func:`companion.mapping.static.height_obstacles`)
+    added to its static obstacle layer, which inflation then widens. ``heights_m``: per
+    cell of ``cmap``'s grid, metres above ground, NaN unknown; None: no heights known."""
+    if heights_m is None:
+        return cmap
+    tall = height_obstacles(heights_m, altitude_m, config)
+    return replace(cmap, static_obstacles=cmap.static_obstacles | tall)
+
+
 def planner_config(mission: Mission) -> PlannerConfig:
     """The mission's planner at the mission's cruise speed, with its critic weights
     and exposure discount where it sets them (the others stay the objective's)."""
@@ -120,4 +138,5 @@ __all__ = [
     "mission_static_obstacles",
     "planner_config",
     "seed_with_world",
+    "with_height_obstacles",
 ]

@@ -41,6 +41,8 @@ from companion.mapping.fusion import empty_costmap
 from companion.mapping.inflation import planning_map_from_cost, to_planning_map
 from companion.mapping.pipeline import PerceptionConfig, PerceptionState
 from companion.mapping.planning_map import PlanningMap
+from companion.mapping.site_map import SiteMap
+from companion.mapping.static import height_obstacles
 from companion.perception.gate import GateWeights
 from companion.planning.bound import BOUND_K, LowerBound, lower_bound
 from companion.planning.defaults import PLANNER_CRUISE_M_S
@@ -50,11 +52,11 @@ from companion.runtime.mission_setup import (
     mission_grid,
     mission_static_obstacles,
     planner_config,
-    seed_with_world,
 )
 from companion.runtime.steps import fly_cycle, perception_step
 from mission.model import Mission, validate_mission
 from simtools.evaluation.choices import GATES, SEGMENTATIONS
+from simtools.evaluation.flight_maps import PRIORS, final_map, start_map
 from simtools.evaluation.metrics import TrackScore, corridor_mask, map_error, score_track
 from simtools.simulate import estimated_pose, motion_command
 from sitl_mock.drift import Placement, VisualDrift
@@ -112,7 +114,11 @@ class FlightSetup:
     """One flight. Positions are world metres (north, east from the world's SW corner);
     home (the companion's NED origin) is the start. ``prior``: ``none`` (unseen ground at
     the cost map's prior) or ``site`` (the world's labels as the prior, as ``--world``
-    does in the app), worth ``prior_weight`` observations (the app's: 1). ``profile``: the
+    does in the app), worth ``prior_weight`` observations (the app's: 1), or ``saved`` (a
+    saved map's evidence, as ``--site-map`` does: :func:`fly`'s ``prior_map``).
+    ``heights``: the site map's building heights are known (structures within the
+    margin of the altitude are obstacles, as in the app with a site map that has
+    heights); False: none known. ``profile``: the
     cost profile's name (None: the world's preset's when it has one, else ``default``).
     ``discount_per_s`` None keeps the planner's. ``objective``: the local planner's
     (``progress`` or ``paper``). ``start_altitude_m``: where the flight starts, metres
@@ -137,12 +143,13 @@ class FlightSetup:
     physics_hz: float = 50.0
     max_time_s: float = 300.0
     start_altitude_m: float | None = None
+    heights: bool = True
 
     def __post_init__(self) -> None:
         if self.segmentation not in SEGMENTATIONS:
             raise ValueError(f"FlightSetup.segmentation: {self.segmentation!r}, learned|oracle")
-        if self.prior not in ("none", "site"):
-            raise ValueError(f"FlightSetup.prior: {self.prior!r}, none|site")
+        if self.prior not in PRIORS:
+            raise ValueError(f"FlightSetup.prior: {self.prior!r}, {'|'.join(PRIORS)}")
         for name in ("camera_hz", "planner_hz", "physics_hz", "max_time_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FlightSetup.{name}: must be > 0")
@@ -174,7 +181,8 @@ class FlightResult:
     local cycle per planner period (wall time); ``map_error``: mean absolute cost
     error of the final map against the truth within ``MAP_ERROR_RADIUS_M`` of the
     track; ``wall_s``: the flight's wall time. ``true_altitude_m`` (N,): the true
-    altitude above home, metres, every planner period.
+    altitude above home, metres, every planner period. ``final_map``: what the camera
+    added to the map (the prior taken out), as a saved map would hold it.
     """
 
     setup: FlightSetup
@@ -193,6 +201,7 @@ class FlightResult:
     recoveries: int
     wall_s: float
     true_altitude_m: Array = field(default_factory=lambda: np.zeros(0))
+    final_map: SiteMap | None = None
 
     @property
     def keyframe_share(self) -> float:
@@ -308,22 +317,37 @@ def mock_drift(
 
 
 def fly(
-    world: World, setup: FlightSetup, models: Models, drift_model: DriftFactory = mock_drift
+    world: World,
+    setup: FlightSetup,
+    models: Models,
+    drift_model: DriftFactory = mock_drift,
+    prior_map: SiteMap | None = None,
 ) -> FlightResult:
     """Fly ``setup`` over ``world``; stop at the goal (as the planner judges it on the
     estimate) or after ``max_time_s`` of simulated time. ``drift_model`` makes the
     estimate's error (its horizontal offset, metres, moves the estimate the planner and
-    the map see)."""
+    the map see). ``prior_map``: the saved map of prior ``saved``."""
     wall0 = time.perf_counter()
     profile = site_profile(world, setup.profile)
     mission = mission_for(world, setup, profile.name)
     app = AppConfig()
     cm_config = CostMapConfig()
     grid = mission_grid(mission, app.map_resolution_m, app.map_margin_m)
-    cmap = empty_costmap(grid, mission_static_obstacles(mission, grid))
     home = setup.start_ne_m
-    if setup.prior == "site":
-        cmap = seed_with_world(cmap, world, home, profile, setup.prior_weight)
+    start = start_map(
+        empty_costmap(grid, mission_static_obstacles(mission, grid)),
+        world,
+        home,
+        profile,
+        cm_config,
+        setup.altitude_m,
+        setup.prior,
+        setup.prior_weight,
+        prior_map,
+        setup.heights,
+    )
+    cmap = start.cmap
+    first_keyframe_s: float | None = None
     camera = models.camera
     pconfig = PerceptionConfig(camera, profile, cm_config)
     pstate = PerceptionState(cmap)
@@ -407,6 +431,7 @@ def fly(
                     assert result.segment_ms is not None
                     segment_ms.append(result.segment_ms)
                     last_keyframe_pose = est_pose
+                    first_keyframe_s = t if first_keyframe_s is None else first_keyframe_s
                     pmap = fresh
             else:
                 pstate = replace(pstate, frames=pstate.frames + 1)
@@ -455,6 +480,7 @@ def fly(
         state.recoveries,
         time.perf_counter() - wall0,
         np.array(altitudes, np.float64),
+        final_map(pstate.cmap, start, first_keyframe_s, cm_config, world.name),
     )
 
 
@@ -468,14 +494,17 @@ def on_unreliable(world: World, ne_m: Array) -> npt.NDArray[np.bool_]:
 
 
 def flight_bound(
-    world: World, start_ne_m: tuple[float, float], goal_ne_m: tuple[float, float]
+    world: World,
+    start_ne_m: tuple[float, float],
+    goal_ne_m: tuple[float, float],
+    altitude_m: float = EVAL_ALTITUDE_M,
 ) -> LowerBound:
     """The lower bound (k = 10) over the world's true unreliable ground, start to goal,
-    on the world's own grid. No obstacles: the app knows none on these worlds (its
-    profiles name no obstacle class and it reads no heights), so neither does the bound."""
+    on the world's own grid. Obstacles: the structures within the margin of
+    ``altitude_m`` (the flights know the site's heights, :attr:`FlightSetup.heights`);
+    no obstacle classes (the profiles name none on these worlds)."""
     from companion.core.grid import from_north_up
 
     unreliable = np.asarray(from_north_up(world.unreliable_mask()), bool)
-    return lower_bound(
-        world.grid, unreliable, np.zeros_like(unreliable), start_ne_m, goal_ne_m, BOUND_K
-    )
+    tall = height_obstacles(from_north_up(world.heights_m), altitude_m, CostMapConfig())
+    return lower_bound(world.grid, unreliable, tall, start_ne_m, goal_ne_m, BOUND_K)
