@@ -24,6 +24,7 @@ A mission is a YAML (or JSON) mapping::
     goal_tolerance_m: 2.0
     end_action: land             # land | rtl | hold, once the goal is reached
     failsafe: {low_battery_pct: 30}  # optional; see MissionFailsafe
+    site_map: north-field        # optional site NAME (never a path); see below
     replace: false               # upload directive: replace a mission in flight
 
 In the ``local_ned`` frame positions are metres north and east of the
@@ -32,6 +33,14 @@ vehicle's home (the EKF origin), the frame the companion flies in. In the
 (degrees, WGS-84); :meth:`Mission.to_local` turns it into a local mission
 once the EKF origin is known (the application does that before it builds
 its map).
+
+``site_map`` names the site the mission flies over: the companion starts from
+that site's saved map (``<maps-dir>/<name>.npz``, what earlier flights there saw)
+and merges this flight's map into it afterwards. It is a name, letters, digits,
+``.``, ``_`` and ``-``, starting with a letter or digit (:data:`SITE_NAME_PATTERN`),
+and never a path: an upload cannot make the companion read or write any other
+file. Unset, the site is the mission's name made into such a name
+(:func:`site_key`).
 
 Every document goes through one path (:func:`parse_mission_payload`): the
 restricted reader of :mod:`mission.document` (size, UTF-8, no anchors, aliases,
@@ -54,6 +63,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
@@ -106,6 +116,8 @@ planner built without a mission is ``companion.planning.defaults.PLANNER_CRUISE_
 MAX_WAYPOINTS = 200
 MAX_ZONES = 64
 MAX_NAME_CHARS = 64
+SITE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+"""A site name (``site_map``): a file name under the maps directory, never a path."""
 
 
 def _known_class(name: str) -> str:
@@ -153,6 +165,7 @@ Name = Annotated[
     Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=r"^[^\x00-\x1f\x7f]+$"),
 ]
 ClassName = Annotated[str, Strict(), AfterValidator(_known_class)]
+SiteName = Annotated[str, Strict(), Field(pattern=SITE_NAME_PATTERN)]
 
 
 class Mission(BaseModel):
@@ -207,6 +220,11 @@ class Mission(BaseModel):
     failsafe: MissionFailsafe = Field(
         default=MissionFailsafe(),
         description="failsafe setting overrides; unset: the application's",
+    )
+    site_map: SiteName | None = Field(
+        default=None,
+        description="the site's name: its saved map (in the companion's maps directory) is "
+        "the prior, and this flight's map is merged into it; None: the mission's name",
     )
     replace: Annotated[bool, Strict()] = Field(
         default=False,
@@ -303,6 +321,11 @@ class Mission(BaseModel):
         return (*self.waypoints, self.goal)
 
     @property
+    def site(self) -> str:
+        """The site's name: ``site_map``, else :func:`site_key` of the name."""
+        return self.site_map if self.site_map is not None else site_key(self.name)
+
+    @property
     def mission_id(self) -> str:
         """The mission's id: ``id``, else the name."""
         return self.id if self.id is not None else self.name
@@ -338,6 +361,13 @@ class Mission(BaseModel):
             data["geofence"]["polygon"] = [ne(p) for p in self.geofence.polygon]
         data["no_fly"] = [[ne(p) for p in zone] for zone in self.no_fly]
         return validate_mission(data)
+
+
+def site_key(text: str) -> str:
+    """``text`` as a site name (:data:`SITE_NAME_PATTERN`): lower case, every run of
+    other characters one ``-``, trimmed to 64 characters; ``site`` if nothing is left."""
+    out = re.sub(r"[^a-z0-9._]+", "-", text.lower()).strip("-._")[:MAX_NAME_CHARS]
+    return out.rstrip("-._") or "site"
 
 
 def _one_of_to_any_of(node: Any) -> Any:
@@ -442,5 +472,6 @@ __all__ = [
     "parse_mission_payload",
     "point_in_polygon",
     "read_mission_document",
+    "site_key",
     "validate_mission",
 ]

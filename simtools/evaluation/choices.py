@@ -10,5 +10,6 @@ GATES = (*GATE_KINDS, "every-k", "overlap")
 footprint-overlap rule)."""
 SEGMENTATIONS = ("learned", "oracle")
 """The learned segmenter, or the world's true labels (perfect perception)."""
-PRIORS = ("site", "none")
-"""The site map's true labels as the prior for unseen cells, or none."""
+PRIORS = ("site", "none", "saved")
+"""The site map's true labels as the prior for unseen cells, none, or the map a first
+flight over the same world saved (a second flight)."""

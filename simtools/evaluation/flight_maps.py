@@ -23,12 +23,10 @@ from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import CostProfile
 from companion.mapping.fusion import CostMap
 from companion.mapping.site_map import SiteMap, site_map_of
-from companion.mapping.site_prior import add_prior, frame_offset_ne_m, own_evidence
+from companion.mapping.site_prior import PRIOR_WEIGHT, add_prior, frame_offset_ne_m, own_evidence
 from companion.mapping.static import heights_at_cells
 from companion.runtime.mission_setup import seed_with_world, with_height_obstacles
-
-PRIORS = ("none", "site", "saved")
-"""A lockstep flight's prior: none, the world's true labels, or a saved map."""
+from simtools.evaluation.choices import PRIORS
 
 
 @dataclass(frozen=True)
@@ -60,6 +58,7 @@ def start_map(
     prior: str,
     prior_weight: float = 1.0,
     saved: SiteMap | None = None,
+    saved_weight: float = PRIOR_WEIGHT,
     heights: bool = True,
 ) -> StartMap:
     """``cmap`` (the mission's static layer) with the prior and the height obstacles."""
@@ -71,7 +70,8 @@ def start_map(
     elif prior == "saved":
         if saved is None:
             raise ValueError("prior: saved needs a saved map")
-        cmap = add_prior(cmap, saved, frame_offset_ne_m(saved.header.origin, origin))
+        offset = frame_offset_ne_m(saved.header.origin, origin)
+        cmap = add_prior(cmap, saved, offset, saved_weight)
     tall = heights_at_cells(world, cmap.grid, home_ne_m) if heights else None
     return StartMap(with_height_obstacles(cmap, tall, altitude_m, config), origin, tall)
 
@@ -88,4 +88,4 @@ def final_map(
     return site_map_of(own, site, "eval lockstep", start.origin, start.heights_m)
 
 
-__all__ = ["PRIORS", "StartMap", "final_map", "origin_of", "start_map"]
+__all__ = ["StartMap", "final_map", "origin_of", "start_map"]

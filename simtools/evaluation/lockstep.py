@@ -42,6 +42,7 @@ from companion.mapping.inflation import planning_map_from_cost, to_planning_map
 from companion.mapping.pipeline import PerceptionConfig, PerceptionState
 from companion.mapping.planning_map import PlanningMap
 from companion.mapping.site_map import SiteMap
+from companion.mapping.site_prior import PRIOR_WEIGHT
 from companion.mapping.static import height_obstacles
 from companion.perception.gate import GateWeights
 from companion.planning.bound import BOUND_K, LowerBound, lower_bound
@@ -55,8 +56,8 @@ from companion.runtime.mission_setup import (
 )
 from companion.runtime.steps import fly_cycle, perception_step
 from mission.model import Mission, validate_mission
-from simtools.evaluation.choices import GATES, SEGMENTATIONS
-from simtools.evaluation.flight_maps import PRIORS, final_map, start_map
+from simtools.evaluation.choices import GATES, PRIORS, SEGMENTATIONS
+from simtools.evaluation.flight_maps import final_map, start_map
 from simtools.evaluation.metrics import TrackScore, corridor_mask, map_error, score_track
 from simtools.simulate import estimated_pose, motion_command
 from sitl_mock.drift import Placement, VisualDrift
@@ -116,7 +117,8 @@ class FlightSetup:
     the cost map's prior) or ``site`` (the world's labels as the prior, as ``--world``
     does in the app), worth ``prior_weight`` observations (the app's: 1), or ``saved`` (a
     saved map's evidence, as ``--site-map`` does: :func:`fly`'s ``prior_map``).
-    ``heights``: the site map's building heights are known (structures within the
+    ``saved_weight``: the most observations the saved map is worth per cell (the app's
+    ``PRIOR_WEIGHT``). ``heights``: the site map's building heights are known (structures within the
     margin of the altitude are obstacles, as in the app with a site map that has
     heights); False: none known. ``profile``: the
     cost profile's name (None: the world's preset's when it has one, else ``default``).
@@ -144,6 +146,7 @@ class FlightSetup:
     max_time_s: float = 300.0
     start_altitude_m: float | None = None
     heights: bool = True
+    saved_weight: float = PRIOR_WEIGHT
 
     def __post_init__(self) -> None:
         if self.segmentation not in SEGMENTATIONS:
@@ -344,6 +347,7 @@ def fly(
         setup.prior,
         setup.prior_weight,
         prior_map,
+        setup.saved_weight,
         setup.heights,
     )
     cmap = start.cmap

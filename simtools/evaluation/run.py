@@ -18,6 +18,12 @@ from companion.core.choices import PLANNER_KINDS
 from companion.runtime.config import WEIGHTS_DIR
 from simtools.evaluation.lockstep import REACHED_TRUE_MARGIN_M, FlightSetup, GatePolicy, Models
 from simtools.evaluation.metrics import pareto_front
+from simtools.evaluation.second_flight import (
+    FIRST_GROUP,
+    PRIOR_SAVED,
+    second_flight_section,
+    second_flights,
+)
 from simtools.evaluation.suite import (
     Log,
     Row,
@@ -79,14 +85,21 @@ def setups_for(o: FlightsOptions) -> list[FlightSetup]:
 def run_flights(
     o: FlightsOptions, out: Path, models: Models | None = None, log: Log = print
 ) -> list[Row]:
-    """Fly, then write flights.csv, timings.csv, flights.md and trajectories-WORLD.png."""
+    """Fly, then write flights.csv, timings.csv, flights.md and trajectories-WORLD.png.
+    Prior ``saved``: each setup is flown first with prior none, its map saved under
+    ``out/maps``, then again from it; the tables are the second flights'."""
     models = models or load_models()
     sites = sites_for(o.worlds, o.random, o.random_size_m)
-    rows = fly_group("flights", sites, setups_for(o), models, log)
+    if o.prior == "saved":
+        first = fly_group(FIRST_GROUP, sites, setups_for(replace(o, prior="none")), models, log)
+        every = [*first, *second_flights(first, models, log, out / "maps")]
+    else:
+        every = fly_group("flights", sites, setups_for(o), models, log)
+    rows = [r for r in every if r.group != FIRST_GROUP]
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out / "flights.csv")
-    write_timings(rows, out / "timings.csv")
-    prior = PRIOR_SITE if o.prior == "site" else PRIOR_NONE
+    write_csv(every, out / "flights.csv")
+    write_timings(every, out / "timings.csv")
+    prior = {"site": PRIOR_SITE, "none": PRIOR_NONE, "saved": PRIOR_SAVED}[o.prior]
     lines = [
         f"Prior {prior}; segmentation {o.segmentation}; gate {o.gate.label}; drift and "
         f"camera-noise seeds 0..{o.seeds - 1}.",
@@ -417,10 +430,18 @@ class AllFlights:
     gate: list[Row]
     ablations: list[Row]
     random: list[Row]
+    second: list[Row] = field(default_factory=list)
 
     @property
     def every(self) -> list[Row]:
-        return [*self.main, *self.no_prior, *self.gate, *self.ablations, *self.random]
+        return [
+            *self.main,
+            *self.no_prior,
+            *self.gate,
+            *self.ablations,
+            *self.random,
+            *self.second,
+        ]
 
     @property
     def gate_rows(self) -> list[Row]:
@@ -465,6 +486,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
         log,
     )
     ref_none = dwa_flights(no_prior)
+    second = second_flights(no_prior, models, log)  # from each no-prior flight's saved map
     gate = fly_group(
         "gate",
         default,
@@ -490,7 +512,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
     )
     rnd_sites = [random_site(i, o.random_size_m) for i in range(o.random)]
     rnd = fly_group("random", rnd_sites, [*setups(planner="dwa"), *setups()], models, log)
-    return AllFlights(main, no_prior, gate, ablations, rnd)
+    return AllFlights(main, no_prior, gate, ablations, rnd, second)
 
 
 AVOIDED_NOTE = (
@@ -569,6 +591,7 @@ def seeded_markdown(
     md += ["## Without the site prior (the map only from what the camera has seen)", ""]
     for w in DEFAULT_WORLDS:
         md += [f"### {w}", "", *planner_table(f.no_prior, w), "", prov.line("0", PRIOR_NONE), ""]
+    md += second_flight_section(f.second, prov.line("0", PRIOR_SAVED))
     md += [
         f"## {o.random} random worlds ({o.random_size_m:g} m, site prior)",
         "",

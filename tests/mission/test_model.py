@@ -103,3 +103,32 @@ def test_cli_prints_every_error_with_its_path(tmp_path: Path, capsys) -> None:
         "  cruise_ms: unknown key",
     ):
         assert line in err.splitlines()
+
+
+@pytest.mark.parametrize("name", ["north-field", "Site_2", "a", "x.y-z", "9" * 64])
+def test_a_site_name_is_taken_as_written(name: str) -> None:
+    m = parse_mission(f"name: m\ngoal: [1, 2]\nsite_map: '{name}'\n")
+    assert m.site_map == name and m.site == name
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["../etc/passwd", "a/b", "/var/lib/x", ".hidden", "", "a\\b", "-x", "a b", "9" * 65, "..", "é"],
+)
+def test_a_site_map_that_could_name_another_file_is_refused(name: str) -> None:
+    with pytest.raises(MissionError) as info:
+        parse_mission(f"name: m\ngoal: [1, 2]\nsite_map: '{name}'\n")
+    assert info.value.field == "site_map"
+
+
+def test_without_a_site_map_the_site_is_the_missions_name_made_a_site_name() -> None:
+    from mission.model import SITE_NAME_PATTERN, site_key
+
+    m = parse_mission("name: 'North Field / east'\ngoal: [1, 2]\n")
+    assert m.site_map is None and m.site == "north-field-east"
+    assert site_key("../../etc") == "etc" and site_key("///") == "site"
+    assert site_key("x" * 100) == "x" * 64
+    import re
+
+    for text in ("../../etc", "///", "A..b", "é-ü", "-a-", "x" * 100):
+        assert re.match(SITE_NAME_PATTERN, site_key(text)), text

@@ -188,6 +188,7 @@ goal_tolerance_m: 2
 end_action: hold
 failsafe: {low_battery_pct: 30, camera_end_after_s: 12, link_wait_s: 20,
            no_admissible_hold_s: 6, low_battery_action: land, link_lost_action: rtl}
+site_map: north-field.2
 replace: true
 """
 EVERY_FIELD_CANONICAL = (
@@ -202,7 +203,7 @@ EVERY_FIELD_CANONICAL = (
     '"north_m":30.0},{"east_m":40.0,"north_m":30.0},{"east_m":40.0,"north_m":40.0},'
     '{"east_m":30.0,"north_m":40.0}]],"planner":"dwa","planner_weights":{"clearance":3.0,'
     '"discount_per_s":0.5,"exposure":5.0,"heading":2.0,"progress":1.0,"speed":4.0},'
-    '"waypoints":[{"east_m":0.0,"north_m":5.0}]}'
+    '"site_map":"north-field.2","waypoints":[{"east_m":0.0,"north_m":5.0}]}'
 )
 
 
