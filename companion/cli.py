@@ -76,7 +76,16 @@ async def _run_mission(args: argparse.Namespace) -> int:
         except MissionError as exc:
             print(f"companion: mission {args.mission}: {exc}", file=sys.stderr)
             return 2
-    options = RunOptions(args.connect, args.camera, mission, config, args.world, args.log)
+    options = RunOptions(
+        args.connect,
+        args.camera,
+        mission,
+        config,
+        args.world,
+        args.log,
+        site_map=args.site_map,
+        maps_dir=args.maps_dir,
+    )
     validate_inputs(options)
     loop = asyncio.get_running_loop()
     shutdown: asyncio.Future[None] = loop.create_future()
@@ -189,7 +198,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--vehicle-id", default=None, help="the <id> of companion/<id>/... topics")
     run.add_argument("--config", type=Path, default=None, help="application settings YAML")
     run.add_argument("--world", type=Path, default=None, help="site map used as the prior")
-    run.add_argument("--log", type=Path, default=None, help="flight log (MCAP)")
+    run.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        help="flight log (MCAP); each flight's map goes beside it (LOG-STEM.MISSION.map.npz)",
+    )
+    run.add_argument(
+        "--site-map",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a saved map (.npz: a flight's, or a site's) to start from as the prior",
+    )
+    run.add_argument(
+        "--maps-dir",
+        type=Path,
+        default=None,
+        help="keep one map per site here (SITE.npz): each mission starts from its site's "
+        "map and merges its own into it (the service: /var/lib/companion/maps)",
+    )
     run.set_defaults(handler=_run_command)
     add_report_parser(sub)
     groups = perception_cli.add_parsers(sub)

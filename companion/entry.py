@@ -24,12 +24,14 @@ from companion.core.geodesy import ned_to_geodetic
 from companion.errors import ConfigError, LinkError
 from companion.frame_source import FrameSource, open_frame_source
 from companion.link import LinkConfig, VehicleLink
+from companion.mapping.site_map import load_site_map
 from companion.mqtt.service import serve
 from companion.perception.gate import GateWeights
 from companion.perception.segmenter import Segmenter
 from companion.runtime.app import Application
 from companion.runtime.autopilot import Autopilot
 from companion.runtime.flightlog import FlightLog
+from companion.runtime.map_store import check_site
 from companion.runtime.notify import Notifier, watchdog_task
 from companion.runtime.run_types import RunOptions, RunResult
 from companion.runtime.telemetry import VehicleTelemetry
@@ -220,6 +222,13 @@ def validate_inputs(options: RunOptions) -> None:
         )
     if options.world is not None and not (options.world / "world.yaml").exists():
         raise ConfigError("--world", f"{options.world}: not a site-map folder (no world.yaml)")
+    if options.site_map is not None:
+        try:
+            load_site_map(options.site_map)
+        except ConfigError as exc:
+            raise ConfigError("--site-map", str(exc)) from exc
+    if options.mission is not None:
+        check_site(options.mission, options.maps_dir)
     ca_file = options.config.mqtt.ca_file
     if ca_file is not None and not ca_file.is_file():
         raise ConfigError("config.mqtt.ca_file", f"{ca_file}: no such file")

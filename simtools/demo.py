@@ -252,6 +252,7 @@ async def run_demo(
     mock_args: tuple[str, ...] = (),
     mission: Mission | None = None,
     during: During | None = None,
+    maps_dir: Path | None = None,
 ) -> DemoResult:
     """Fly ``mission_path`` over ``world`` with the whole pipeline; write the logs
     and the report into ``out_dir``.
@@ -261,6 +262,7 @@ async def run_demo(
     camera; the relays also note the setpoints on their way to the vehicle (stamped
     when the kernel received them, :class:`simtools.relays.UdpRelay`). One
     mission, no broker (:func:`run_mqtt_demo` flies it through a service instead).
+    ``maps_dir``: the companion's ``--maps-dir`` (None: no site maps).
     """
     mission = mission or load_mission(mission_path)
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
@@ -297,6 +299,7 @@ async def run_demo(
                     config or demo_config(),
                     world if prior else None,
                     flight_log,
+                    maps_dir=maps_dir,
                 )
                 never: asyncio.Future[None] = asyncio.get_running_loop().create_future()
                 handles = FlightHandles(truth_log, mavlink_relay, camera_relay)

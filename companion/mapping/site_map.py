@@ -158,7 +158,7 @@ def _field(data: dict[str, Any], name: str, kind: type, optional: bool = False) 
         value = float(value)
     if not isinstance(value, kind) or isinstance(value, bool) is not (kind is bool):
         raise ConfigError(f"site_map.{name}", f"missing or not a {kind.__name__}")
-    if kind is float and not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError(f"site_map.{name}", "must be finite")
     return value
 

@@ -46,6 +46,17 @@ SITE_WEIGHT_CAP = 16.0
 years of flights never outweigh what the next few see."""
 
 
+def with_evidence(cmap: CostMap, layers: dict[str, F32]) -> CostMap:
+    """``cmap`` with its four evidence layers replaced by ``layers``'."""
+    return replace(
+        cmap,
+        cost_sum=layers["cost_sum"],
+        weight=layers["weight"],
+        obstacle_sum=layers["obstacle_sum"],
+        shadow_sum=layers["shadow_sum"],
+    )
+
+
 def frame_offset_ne_m(
     saved_origin: tuple[float, float] | None, origin: tuple[float, float] | None
 ) -> tuple[float, float]:
@@ -114,7 +125,7 @@ def add_prior(
     new flight's map has no frames yet, so its first keyframe does not decay the prior)."""
     prior = capped(placed_evidence(saved, cmap.grid, offset_ne_m), weight)
     sums = {name: (getattr(cmap, name) + prior[name]).astype(np.float32) for name in EVIDENCE}
-    return replace(cmap, **sums)
+    return with_evidence(cmap, sums)
 
 
 def own_evidence(
@@ -126,7 +137,7 @@ def own_evidence(
     half_life_s)`` from the first keyframe (``first_keyframe_s``, which does not decay
     it) on; None: no keyframe, nothing added."""
     if first_keyframe_s is None:
-        return replace(final, **{k: np.zeros_like(getattr(final, k)) for k in EVIDENCE})
+        return with_evidence(final, {k: np.zeros_like(getattr(final, k)) for k in EVIDENCE})
     keep = 1.0
     if half_life_s is not None:
         keep = 0.5 ** (max(0.0, final.time_s - first_keyframe_s) / half_life_s)
@@ -137,7 +148,7 @@ def own_evidence(
     w = own["weight"]
     for k in ("cost_sum", "obstacle_sum", "shadow_sum"):
         own[k] = np.minimum(own[k], w).astype(np.float32)  # float round-off only
-    return replace(final, **own)
+    return with_evidence(final, own)
 
 
 def _age_days(older_utc: str, newer_utc: str) -> float:
@@ -205,7 +216,7 @@ def merge(
         frames=site.header.frames + flight.header.frames,
         flights=site.header.flights + flight.header.flights,
     )
-    cmap = replace(empty_costmap(grid), **summed)
+    cmap = with_evidence(empty_costmap(grid), summed)
     return SiteMap(header, cmap, heights)
 
 
@@ -226,7 +237,7 @@ def _as_site(flight: SiteMap, grid: GridSpec, offset: tuple[float, float], fligh
     header: SiteMapHeader = replace(
         flight.header, written_by="site merge", written_utc=utc_now(), time_s=0.0, flights=flights
     )
-    return SiteMap(header, replace(empty_costmap(grid), **evidence), flight.heights_m)
+    return SiteMap(header, with_evidence(empty_costmap(grid), evidence), flight.heights_m)
 
 
 __all__ = [
@@ -242,4 +253,5 @@ __all__ = [
     "placed_heights",
     "resample",
     "union_grid",
+    "with_evidence",
 ]

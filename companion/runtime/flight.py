@@ -19,16 +19,19 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from companion.errors import ConfigError
 from companion.frame_source import Frame
 from companion.link import VehicleLink
 from companion.mapping.config import CostMapConfig
+from companion.mapping.fusion import CostMap
 from companion.mapping.planning_map import PlanningMap
 from companion.perception.gate import GateWeights
 from companion.perception.segmenter import Segmenter
 from companion.runtime.autopilot import Autopilot
 from companion.runtime.flightlog import FlightLog
+from companion.runtime.map_store import check_site
 from companion.runtime.mission_runner import MissionRunner
 from companion.runtime.mission_setup import (
     mission_app_config,
@@ -84,6 +87,7 @@ class Flight:
             raise ConfigError("mission", "an Application flies one mission: none given")
         if options.mission.frame != "local_ned":
             raise ConfigError("mission.frame", "a global-frame mission: resolve it (local_mission)")
+        check_site(options.mission, options.maps_dir)
         self.options = options
         self.mission: Mission = options.mission
         self.config = mission_app_config(options.config, self.mission)
@@ -123,6 +127,13 @@ class Flight:
         self.setpoint_gaps_ms: deque[float] = deque(maxlen=20000)
         self.last_admissible_s: float | None = None
         self.last_perception_s: float | None = None
+        # The maps (perception's): the one it started from, the newest, the first
+        # keyframe's time, the heights known per cell and home (lat, lon), once read.
+        self.start_cmap: CostMap | None = None
+        self.cmap: CostMap | None = None
+        self.first_keyframe_s: float | None = None
+        self.heights: npt.NDArray[np.float32] | None = None
+        self.origin: tuple[float, float] | None = None
         self.events: list[str] = []
         # systemd's notify socket (run()'s, one per process): STATUS= per transition.
         # READY=1, WATCHDOG=1 and STOPPING=1 are run()'s, not a mission's.

@@ -24,8 +24,13 @@ class RunOptions:
         mission: the validated mission; None flies only what arrives over MQTT
             (``config.mqtt.broker_url`` must then be set).
         config: application settings.
-        world: a site map used as the prior for unseen cells; None starts from
-            the prior cost.
+        world: a site map used as the prior for unseen cells (its true labels) and
+            for obstacles (its building heights); None starts from the prior cost.
+        site_map: a saved map (``.npz``, :mod:`companion.mapping.site_map`) to start
+            from as the prior (``--site-map``); None: the site's map in ``maps_dir``
+            when there is one.
+        maps_dir: where one map per site is kept (``<site>.npz``), read before and
+            merged into after each mission; None: no site maps.
         log_path: the MCAP flight log; None writes none.
         link_stream_timeout_s: how long the link waits for each telemetry stream.
     """
@@ -36,6 +41,8 @@ class RunOptions:
     config: AppConfig = field(default_factory=AppConfig)
     world: Path | None = None
     log_path: Path | None = None
+    site_map: Path | None = None
+    maps_dir: Path | None = None
     link_stream_timeout_s: float = 60.0
 
 

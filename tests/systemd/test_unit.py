@@ -128,6 +128,9 @@ def test_the_unit_says_what_the_issue_requires() -> None:
     )
     assert one["EnvironmentFile"] == "/etc/companion/companion.env"
     assert "--config /etc/companion/config.yaml" in one["ExecStart"]
+    # One map per site, in the state directory the unit owns (StateDirectory=companion).
+    assert one["StateDirectory"] == "companion"
+    assert "--maps-dir /var/lib/companion/maps" in one["ExecStart"]
 
 
 def test_every_variable_the_unit_uses_is_in_the_env_file() -> None:

@@ -1,0 +1,63 @@
+"""``companion run --maps-dir``: two missions over one site, end to end against the mock.
+
+The first flight writes what its camera saw next to its log and starts the site's
+map; the second starts from that map (an event says so) and merges its own into it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mapping.site_map import load_site_map
+from companion.runtime.flightlog import read_log
+from tests.companion.runtime.test_flights import crossing, fly, truth_track
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+@pytest.mark.timeout(480)
+async def test_a_second_mission_over_a_site_starts_from_what_the_first_saw(
+    tmp_path: Path,
+) -> None:
+    maps = tmp_path / "maps"
+    mission = crossing()  # name test-crossing: its site, no site_map set
+    first = await fly(tmp_path / "one", "px4", mission, maps_dir=maps)
+    assert first.run.mission_state == "done", first.run.events
+    site_path = maps / "test-crossing.npz"
+    final_path = tmp_path / "one" / "flight.test-crossing.map.npz"
+    assert final_path.is_file() and site_path.is_file()
+    final = load_site_map(final_path)
+    assert final.header.written_by == "companion run" and final.header.site == "test-crossing"
+    assert final.header.origin is not None  # home, read from the vehicle
+    assert final.cmap.frames == first.run.keyframes > 0
+    # The camera's evidence lies about the flown track (the mock's truth, in home's frame).
+    g = final.cmap.grid
+    track = np.array([(n, e) for n, e, alt, _ in truth_track(first) if alt > 10.0])
+    i, j, inside = g.cells(track[:, 0], track[:, 1])
+    assert inside.all()
+    assert (final.cmap.weight[i, j] > 0).mean() > 0.95
+    ii, jj = np.nonzero(final.cmap.weight > 0)
+    n, e = g.centre(ii, jj)
+    far = np.min(np.hypot(n[:, None] - track[None, :, 0], e[:, None] - track[None, :, 1]), axis=1)
+    assert far.max() < 40.0  # nothing far from where it flew (footprint ~ 20 x 15 m at 15 m)
+    first_site = load_site_map(site_path)
+    assert first_site.header.flights == 1
+
+    second = await fly(tmp_path / "two", "px4", mission, maps_dir=maps)
+    assert second.run.mission_state == "done", second.run.events
+    assert any(
+        "saved map test-crossing.npz (1 flight(s)) as the prior" in e for e in second.run.events
+    )
+    events = [r.payload["message"] for r in read_log(second.flight_log) if r.channel == "/events"]
+    assert any(m.startswith("flight map kept:") for m in events), events
+    merged = load_site_map(site_path)
+    assert merged.header.flights == 2
+    assert merged.header.frames == first.run.keyframes + second.run.keyframes
+    # The second flight's own map holds only what its camera added (the prior taken out):
+    # no more weight anywhere than the two flights' sum, and the site's map holds both.
+    own = load_site_map(tmp_path / "two" / "flight.test-crossing.map.npz")
+    assert own.cmap.frames == second.run.keyframes
+    assert (merged.cmap.weight > 0).sum() >= (final.cmap.weight > 0).sum()
