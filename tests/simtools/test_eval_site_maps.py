@@ -12,11 +12,20 @@ import pytest
 from companion.core.sitemap import DriftParams, World
 from companion.core.taxonomy import CLASSES, class_index
 from companion.mapping.site_map import load_site_map, save_site_map
+from companion.perception.gate import GateWeights
+from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from simtools.evaluation.lockstep import FlightResult, FlightSetup, GatePolicy, Models, fly
 from sitl_mock.estimation import ZeroError
-from tests.simtools.test_eval_flights import oracle_models  # noqa: F401 (a fixture)
+from tests.simtools.test_eval_flights import no_network
 
 START, GOAL = (10.0, 30.0), (50.0, 30.0)
+
+
+@pytest.fixture(scope="module")
+def oracle_models() -> Models:
+    # No network: an oracle flight must never call it.
+    gate = GateWeights.load(WEIGHTS_DIR / "gate.json")
+    return Models(no_network, gate, AppConfig().camera.model())
 
 
 def world_with(
@@ -80,7 +89,7 @@ def flight(world: World, models: Models, **kw: object) -> FlightResult:
 
 def test_a_saved_site_map_loaded_into_a_second_flight_changes_its_path(
     oracle_models: Models,
-    tmp_path: Path,  # noqa: F811
+    tmp_path: Path,
 ) -> None:
     """Water 24 m wide across the line, flown at 20 m: the camera (28 m wide there) sees
     the water and the grass beside it, but only 10 m ahead, and the first flight crosses
@@ -111,7 +120,7 @@ def test_a_saved_site_map_loaded_into_a_second_flight_changes_its_path(
     assert np.array_equal(again.true_ne_m, first.true_ne_m)
 
 
-def test_a_second_flight_without_a_saved_map_is_refused(oracle_models: Models) -> None:  # noqa: F811
+def test_a_second_flight_without_a_saved_map_is_refused(oracle_models: Models) -> None:
     with pytest.raises(ValueError, match="saved"):
         flight(world_with(), oracle_models, prior="saved")
 
@@ -119,7 +128,7 @@ def test_a_second_flight_without_a_saved_map_is_refused(oracle_models: Models) -
 # ------------------------------------------------------------------ point 7
 
 
-def test_no_building_taller_than_the_altitude_is_ever_entered(oracle_models: Models) -> None:  # noqa: F811
+def test_no_building_taller_than_the_altitude_is_ever_entered(oracle_models: Models) -> None:
     """A 40 m tower on the straight line, flown at 25 m: its label is grass, no prior, so
     only the site map's heights make it an obstacle. Without them the flight goes
     straight through it (the check below can fail)."""

@@ -85,3 +85,33 @@ def test_the_default_weight_is_one_observation() -> None:
     after = seed_with_world(empty_costmap(grid), world(), (1.0, -1.0), profile())
     assert float(after.weight[1, 1]) == 1.0 and float(after.cost_sum[1, 1]) == 0.75
     assert float(after.weight[3, 2]) == 0.0 and float(after.cost_sum[3, 2]) == 0.0
+
+
+def test_a_site_maps_heights_become_obstacles_within_the_margin_of_the_altitude() -> None:
+    from companion.mapping.config import CostMapConfig
+    from companion.mapping.static import heights_at_cells
+    from companion.runtime.mission_setup import with_height_obstacles
+
+    # The tiny world's heights, north-up: 30 m in its north-west pixel, 14.5 m and 15.5 m
+    # in the middle row. Home at world (1, 1), a grid of 2 m cells from (-3, -3): cell
+    # (i, j)'s centre is at world north 2i - 1, east 2j - 1.
+    heights = np.array([[30.0, 0.0], [14.5, 15.5], [0.0, 0.0]], np.float32)
+    w = replace(world(), heights_m=heights)
+    grid = GridSpec(-3.0, -3.0, 2.0, 4, 3)
+    at = heights_at_cells(w, grid, (1.0, 1.0))
+    # World north -1, 1, 3, 5 and east -1, 1, 3: north 5 is image row 0, 3 row 1, 1 row 2;
+    # east 1 is column 0, 3 column 1; north -1 and east -1 are off the world (NaN).
+    expected = np.array(
+        [
+            [np.nan, np.nan, np.nan],
+            [np.nan, 0.0, 0.0],
+            [np.nan, 14.5, 15.5],
+            [np.nan, 30.0, 0.0],
+        ],
+        np.float32,
+    )
+    assert np.array_equal(at, expected, equal_nan=True)
+    # 20 m up, 5 m margin: taller than 15 m is an obstacle; unknown (NaN) is not.
+    cmap = with_height_obstacles(empty_costmap(grid), at, 20.0, CostMapConfig())
+    assert np.argwhere(cmap.static_obstacles).tolist() == [[2, 2], [3, 1]]
+    assert with_height_obstacles(cmap, None, 20.0, CostMapConfig()) is cmap
