@@ -238,7 +238,8 @@ def _add_eval_commands(group: Any) -> None:
         "--prior",
         choices=PRIORS,
         default="site",
-        help="site: the world's TRUE labels seeded into the map; none: keyframes only",
+        help="site: the world's TRUE labels seeded into the map; none: keyframes only; "
+        "saved: each flown twice, the second from the first one's saved map",
     )
     flights.add_argument("--max-time-s", type=float, default=300.0)
     flights.add_argument("--out", type=Path, required=True)

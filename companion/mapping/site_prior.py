@@ -7,8 +7,8 @@ frames' origins (:func:`frame_offset_ne_m`); cells off the saved grid get none.
 
 The prior (:func:`add_prior`) is evidence, not a second blend: the saved sums are
 scaled per cell by ``min(1, W / weight)``, so that no cell's prior is worth more
-than ``W`` observations (:data:`PRIOR_WEIGHT`, measured: see docs/results.md,
-"Site-map prior weight") and its mean cost, obstacle and shadow shares are the
+than ``W`` observations (:data:`PRIOR_WEIGHT`, measured: README, "Maps that
+last", by ``bench/sweep_site_prior.py``) and its mean cost, obstacle and shadow shares are the
 saved ones. The new keyframes then add to it and, with the fusion's half-life,
 outweigh it. It enters only the CostMap's evidence: unseen cells stay priced by
 :func:`companion.mapping.inflation.to_planning_map`.
@@ -36,8 +36,9 @@ from companion.mapping.site_map import EVIDENCE, MAX_CELLS, SiteMap, SiteMapHead
 F32 = npt.NDArray[np.float32]
 
 PRIOR_WEIGHT = 2.0
-"""W: the most observations a saved map's prior is worth in any cell (measured by the
-sweep in docs/results.md, "Site-map prior weight", on worlds and seeds not reported)."""
+"""W: the most observations a saved map's prior is worth in any cell (measured by
+``bench/sweep_site_prior.py`` on worlds and seeds not reported; README, "Maps that
+last": 0.60 mean avoided share at 2, 0.58 at 1, 0.49 at 4)."""
 SITE_HALF_LIFE_DAYS = 14.0
 """A site map's evidence halves every this many days when a new flight is merged in
 (the ground changes: works, parked vehicles, seasons)."""

@@ -21,6 +21,7 @@ from simtools.evaluation.metrics import pareto_front
 from simtools.evaluation.second_flight import (
     FIRST_GROUP,
     PRIOR_SAVED,
+    save_maps,
     second_flight_section,
     second_flights,
 )
@@ -85,9 +86,10 @@ def setups_for(o: FlightsOptions) -> list[FlightSetup]:
 def run_flights(
     o: FlightsOptions, out: Path, models: Models | None = None, log: Log = print
 ) -> list[Row]:
-    """Fly, then write flights.csv, timings.csv, flights.md and trajectories-WORLD.png.
-    Prior ``saved``: each setup is flown first with prior none, its map saved under
-    ``out/maps``, then again from it; the tables are the second flights'."""
+    """Fly, then write flights.csv, timings.csv, flights.md, trajectories-WORLD.png and
+    every flight's final map (``maps/GROUP-WORLD-PLANNER-seedK.npz``). Prior ``saved``:
+    each setup is flown first with prior none, its map saved, then again from it; the
+    tables are the second flights'."""
     models = models or load_models()
     sites = sites_for(o.worlds, o.random, o.random_size_m)
     if o.prior == "saved":
@@ -99,6 +101,7 @@ def run_flights(
     out.mkdir(parents=True, exist_ok=True)
     write_csv(every, out / "flights.csv")
     write_timings(every, out / "timings.csv")
+    save_maps(every, out / "maps")
     prior = {"site": PRIOR_SITE, "none": PRIOR_NONE, "saved": PRIOR_SAVED}[o.prior]
     lines = [
         f"Prior {prior}; segmentation {o.segmentation}; gate {o.gate.label}; drift and "

@@ -33,9 +33,20 @@ SECOND_TARGET = 0.8
 """The issue's benchmark: hierarchical's avoided share on a second flight."""
 
 
-def map_file(maps_dir: Path, site: Site, result: FlightResult) -> Path:
+def map_file(maps_dir: Path, group: str, site: Site, result: FlightResult) -> Path:
+    """``MAPS/<group>-<site>-<planner>-seed<k>.npz``: where a flight's final map is kept."""
     s = result.setup
-    return maps_dir / f"{site.name}-{s.planner}-seed{s.seed}.npz"
+    return maps_dir / f"{group}-{site.name}-{s.planner}-seed{s.seed}.npz"
+
+
+def save_maps(rows: Sequence[Row], maps_dir: Path) -> None:
+    """Every flight's final map under ``maps_dir`` (:func:`map_file`), as the app keeps
+    one beside its log; a file already there (a first flight's) is left as it is."""
+    maps_dir.mkdir(parents=True, exist_ok=True)
+    for row in rows:
+        path = map_file(maps_dir, row.group, row.site, row.result)
+        if row.result.final_map is not None and not path.exists():
+            save_site_map(path, row.result.final_map)
 
 
 def second_flights(
@@ -51,7 +62,7 @@ def second_flights(
             x = row.result
             if x.final_map is None:
                 raise ValueError(f"{row.site.name}: the first flight kept no final map")
-            path = map_file(folder, row.site, x)
+            path = map_file(folder, row.group, row.site, x)
             save_site_map(path, x.final_map)
             s = replace(x.setup, prior="saved")
             y = fly(row.site.world, s, models, prior_map=load_site_map(path))
@@ -103,6 +114,7 @@ __all__ = [
     "PRIOR_SAVED",
     "SECOND_GROUP",
     "map_file",
+    "save_maps",
     "second_flight_section",
     "second_flights",
 ]

@@ -150,3 +150,64 @@ def test_no_building_taller_than_the_altitude_is_ever_entered(oracle_models: Mod
     assert np.hypot(dn, de).min() > 2.0 - 1.0
     blind = flight(world, oracle_models, prior="none", heights=False)
     assert heights_under(blind).max() == 40.0  # straight through: nothing else knew it
+
+
+# ------------------------------------------------------------------ the command
+
+
+def test_eval_flights_prior_saved_flies_each_setup_twice(tmp_path: Path) -> None:
+    import csv
+
+    from companion.cli import main
+
+    out = tmp_path / "saved"
+    args = ["eval", "flights", "--worlds", "--random", "1", "--random-size-m", "40"]
+    args += ["--planners", "dwa", "hierarchical", "--max-time-s", "40", "--prior", "saved"]
+    assert main([*args, "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "flights.csv").read_text().splitlines()))
+    got = [(r["group"], r["planner"], r["prior"]) for r in rows]
+    assert got == [
+        ("first-flight", "dwa", "none"),
+        ("first-flight", "hierarchical", "none"),
+        ("second-flight", "dwa", "saved"),
+        ("second-flight", "hierarchical", "saved"),
+    ]
+    # The second flights' avoided share is against the second dwa flight.
+    assert rows[3]["dwa_unreliable_m"] == rows[2]["unreliable_m"]
+    maps = sorted(p.name for p in (out / "maps").iterdir())
+    assert maps == [
+        f"{g}-random-1000-{p}-seed0.npz"
+        for g in ("first-flight", "second-flight")
+        for p in ("dwa", "hierarchical")
+    ]
+    first = load_site_map(out / "maps" / "first-flight-random-1000-hierarchical-seed0.npz")
+    assert first.header.written_by == "eval lockstep" and first.cmap.frames > 0
+    assert "Prior saved:" in (out / "flights.md").read_text()
+    assert "| hierarchical | 1 |" in (out / "flights.md").read_text()
+
+
+def test_the_second_flight_section_states_the_target(oracle_models: Models) -> None:
+    from simtools.evaluation.second_flight import second_flight_section, second_flights
+    from simtools.evaluation.suite import Row, random_site
+
+    site = random_site(3, 40.0)
+    rows = []
+    for planner in ("dwa", "hierarchical"):
+        setup = FlightSetup(
+            site.start_ne_m,
+            site.goal_ne_m,
+            planner=planner,
+            segmentation="oracle",
+            gate=GatePolicy("always"),
+            max_time_s=40.0,
+        )
+        rows.append(Row("no-prior", site, fly(site.world, setup, oracle_models), None))
+    second = second_flights(rows, oracle_models, log=lambda _: None)
+    assert [r.result.setup.prior for r in second] == ["saved", "saved"]
+    assert second[1].dwa is second[0].result
+    text = "\n".join(second_flight_section(second, "*provenance*"))
+    assert "## Second flight (from the first flight's saved map)" in text
+    assert "### random-1003" in text and "*provenance*" in text
+    share = second[1].avoided
+    verdict = "met" if share >= 0.8 else "NOT met"
+    assert f"target >= 0.8: random-1003 {share:.2f} ({verdict})" in text
