@@ -197,11 +197,11 @@ def merge(
     union over :data:`~companion.mapping.site_map.MAX_CELLS`: another place under the
     same name) is replaced by the flight's; so is a missing one."""
     if site is None:
-        return _as_site(flight, flight.cmap.grid, (0.0, 0.0), flight.header.flights)
+        return _as_site(flight)
     offset = frame_offset_ne_m(site.header.origin, flight.header.origin)
     grid = union_grid(site.cmap.grid, flight.cmap.grid, offset)
     if grid.rows * grid.cols > MAX_CELLS:
-        return _as_site(flight, flight.cmap.grid, (0.0, 0.0), flight.header.flights)
+        return _as_site(flight)
     # The site map's own cells move by whole cells onto the union grid (no offset).
     old = placed_evidence(site, grid, (0.0, 0.0))
     new = placed_evidence(flight, grid, (-offset[0], -offset[1]))
@@ -233,12 +233,14 @@ def _merged_heights(
     return np.where(np.isnan(new), old, new).astype(np.float32)
 
 
-def _as_site(flight: SiteMap, grid: GridSpec, offset: tuple[float, float], flights: int) -> SiteMap:
-    evidence = capped(placed_evidence(flight, grid, offset), SITE_WEIGHT_CAP)
+def _as_site(flight: SiteMap) -> SiteMap:
+    """A site map that starts with ``flight``: its evidence capped, no static layer."""
+    c = flight.cmap
+    evidence = capped({k: getattr(c, k) for k in EVIDENCE}, SITE_WEIGHT_CAP)
     header: SiteMapHeader = replace(
-        flight.header, written_by="site merge", written_utc=utc_now(), time_s=0.0, flights=flights
+        flight.header, written_by="site merge", written_utc=utc_now(), time_s=0.0
     )
-    return SiteMap(header, with_evidence(empty_costmap(grid), evidence), flight.heights_m)
+    return SiteMap(header, with_evidence(empty_costmap(c.grid), evidence), flight.heights_m)
 
 
 __all__ = [
