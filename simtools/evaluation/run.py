@@ -566,7 +566,9 @@ def seeded_markdown(
         "`reached (planner)` is the planner's verdict on its estimated pose; `reached (true)` "
         f"is the true end point within the tolerance + {REACHED_TRUE_MARGIN_M:g} m of the "
         "goal. Perception and planning take no simulated time; the planner's compute-budget "
-        "controller is off (repeatable flights).",
+        "controller is off (repeatable flights). In every flight the site map's building "
+        "heights make static obstacles of the structures within 5 m of the altitude "
+        "(Singapore's towers; no Baxall building is that tall), and the bound avoids them too.",
         "",
         f"Sizes chosen to fit about 15 minutes on this machine ({cpus} CPUs): "
         f"seeds 0..{o.seeds - 1} on the default worlds, seed 0 elsewhere, {o.random} random worlds "
