@@ -7,7 +7,8 @@ and Singapore are reported too and are not flown here), for each variant of
 the map and camera settings, and prints the avoided share per world and its
 mean. A variant is ``name:key=value,key=value`` with keys ``tilt_deg``,
 ``prior_weight``, ``unseen`` (``seen-mean``/``prior``), ``seen_cells``,
-``altitude_m``.
+``altitude_m``, ``view`` (the view critic's weight), ``disc`` (the exposure
+discount, 1/s).
 
     python bench/tune_camera_only.py --worlds 8 --size-m 120 \
         base:tilt_deg=0,unseen=prior mean:tilt_deg=0 tilt30:tilt_deg=30
@@ -32,6 +33,7 @@ from simtools.evaluation.lockstep import FlightSetup, fly
 from simtools.evaluation.suite import Row, Site, draw_trajectories, load_models
 
 TUNE_SEED_BASE = 2000
+ORIGINAL_PLANNER_CONFIG = lockstep.eval_planner_config
 
 
 def tuning_site(index: int, size_m: float) -> Site:
@@ -58,6 +60,18 @@ def apply(keys: dict[str, str], models: Any) -> tuple[Any, dict[str, Any]]:
     if "seen_cells" in keys:
         cm["seen_mean_cells"] = float(keys["seen_cells"])
     lockstep.CostMapConfig = lambda: CostMapConfig(**cm)  # type: ignore[misc,assignment]
+    base_config = ORIGINAL_PLANNER_CONFIG
+
+    def planner_config(mission: Any, setup: Any, camera: Any = None) -> Any:
+        cfg = base_config(mission, setup, camera)
+        if "view" in keys:
+            weights = replace(cfg.local.critic_weights, view=float(keys["view"]))
+            cfg = replace(cfg, dwa=replace(cfg.dwa, weights=weights))
+        if "disc" in keys:
+            cfg = replace(cfg, dwa=replace(cfg.dwa, discount_per_s=float(keys["disc"])))
+        return cfg
+
+    lockstep.eval_planner_config = planner_config  # type: ignore[assignment]
     camera = models.camera
     if "tilt_deg" in keys:
         camera = replace(camera, mount_pitch_rad=math.radians(float(keys["tilt_deg"])))
