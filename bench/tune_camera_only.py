@@ -68,7 +68,8 @@ def apply(keys: dict[str, str], models: Any) -> tuple[Any, dict[str, Any]]:
             weights = replace(cfg.local.critic_weights, view=float(keys["view"]))
             cfg = replace(cfg, dwa=replace(cfg.dwa, weights=weights))
         if "disc" in keys:
-            cfg = replace(cfg, dwa=replace(cfg.dwa, discount_per_s=float(keys["disc"])))
+            disc = float(keys["disc"])
+            cfg = replace(cfg, dwa=replace(cfg.dwa, discount_per_s=disc), field_discount_per_s=disc)
         return cfg
 
     lockstep.eval_planner_config = planner_config  # type: ignore[assignment]

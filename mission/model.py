@@ -21,7 +21,7 @@ A mission is a YAML (or JSON) mapping::
       max_altitude_m: 60.0       # the ceiling
     no_fly:                      # optional list of polygons
       - [[40, 10], [40, 30], [60, 30], [60, 10]]
-    goal_tolerance_m: 2.0
+    goal_tolerance_m: 2.0        # waypoints within this, the goal within half of it
     end_action: land             # land | rtl | hold, once the goal is reached
     failsafe: {low_battery_pct: 30}  # optional; see MissionFailsafe
     site_map: north-field        # optional site NAME (never a path); see below
@@ -214,7 +214,13 @@ class Mission(BaseModel):
     geofence: Geofence | None = None
     no_fly: tuple[Polygon, ...] = Field(default=(), max_length=MAX_ZONES, description="polygons")
     goal_tolerance_m: Number = Field(
-        default=2.0, ge=0.2, le=50.0, description="a target counts as reached within this, metres"
+        default=2.0,
+        ge=0.2,
+        le=50.0,
+        description=(
+            "metres: a waypoint counts as reached within this, the goal within half of it"
+            " (the other half is the position estimate's error budget)"
+        ),
     )
     end_action: _EndAction = Field(default="land", description="once the goal is reached")
     failsafe: MissionFailsafe = Field(

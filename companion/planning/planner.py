@@ -77,6 +77,12 @@ from companion.planning.recovery_config import RecoveryConfig as RecoveryConfig 
 from companion.planning.replan import replan_reason
 from companion.planning.spin import turn_in_place
 
+ARRIVAL_SHARE = 0.5
+"""The goal is reached within this share of its tolerance, on the estimate: the rest of
+the tolerance is the estimate's error budget, so that the true end point lies within
+the tolerance while the estimate is off by less than the other half (waypoints, which
+only hand over to the next target, count the whole tolerance)."""
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -89,6 +95,12 @@ class PlannerConfig:
     goal_tolerance_m: float = 2.0
     # A goal farther than this (metres) from the one aimed at is a new target (_retarget).
     retarget_m: float = 0.5
+    # The exposure discount (1/s) of the hierarchical planner, which follows the global
+    # field: the field prices the ground past a rollout's end undiscounted, so the
+    # exposure met along the rollout is priced the same way, or a rollout that ends deep
+    # inside costly ground gains the field's drop for less than it pays (tuning worlds
+    # 2000-2007: avoided 0.68 against 0.63 at the paper's 0.2).
+    field_discount_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -97,6 +109,8 @@ class PlannerConfig:
             raise ConfigError("planner.deadline_s", "must be > 0")
         if not self.retarget_m > 0:
             raise ConfigError("planner.retarget_m", "must be > 0")
+        if not self.field_discount_per_s >= 0:
+            raise ConfigError("planner.field_discount_per_s", "must be >= 0")
 
     @property
     def local(self) -> DwaConfig:
@@ -107,6 +121,8 @@ class PlannerConfig:
             k = self.global_planner.cost_weight
             dwa = replace(dwa, weights=objective_weights(dwa.objective, dwa.max_speed_m_s, k))
         dwa = replace(dwa, lookahead_k=self.global_planner.cost_weight)
+        if self.kind == "hierarchical":
+            dwa = replace(dwa, discount_per_s=self.field_discount_per_s)
         if self.kind == "semantic-dwa" and self.recovery.global_path:
             # The lookahead is the purely local variant's view past its rollouts; the
             # variant that recovers along a global path keeps plain distance (its
@@ -276,7 +292,7 @@ def step(
         samples=samples,
         recovery=advance(rec, cycle, cfg),
     )
-    at_goal = math.dist(goal, here) < cfg.goal_tolerance_m
+    at_goal = math.dist(goal, here) < cfg.goal_tolerance_m * ARRIVAL_SHARE
     return PlannerOutput(
         new_state,
         decision,

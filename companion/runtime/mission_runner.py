@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 from companion.errors import CompanionError
+from companion.planning.planner import ARRIVAL_SHARE
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.config import START_BATTERY_MARGIN_PCT, FailsafeConfig
 from companion.runtime.mission_types import Interrupt, MissionHost, Phase
@@ -246,14 +247,18 @@ class MissionRunner:
         self._to(Phase.TRANSIT, f"{autopilot.flavour.value} offboard control active")
         for i, target in enumerate(self.mission.targets):
             self.target_ne_m = (target.north_m, target.east_m)
-            name = "goal" if i == len(self.mission.targets) - 1 else f"waypoint {i}"
+            last = i == len(self.mission.targets) - 1
+            name = "goal" if last else f"waypoint {i}"
+            radius_m = self.mission.goal_tolerance_m * (ARRIVAL_SHARE if last else 1.0)
 
-            async def arrived(t: tuple[float, float] = self.target_ne_m) -> bool:
+            async def arrived(
+                t: tuple[float, float] = self.target_ne_m, radius_m: float = radius_m
+            ) -> bool:
                 pose = host.poses.latest()
                 if pose is None:
                     return False
                 p = pose.pose_ned
-                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < self.mission.goal_tolerance_m
+                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < radius_m
 
             await self._until(f"reach {name}", arrived, 1800.0)
             self.targets_done = i + 1

@@ -114,8 +114,11 @@ def planner_config(mission: Mission, camera: CameraModel | None = None) -> Plann
         )
         dwa = replace(dwa, view=view)
     weights = mission.planner_weights
+    field_discount = PlannerConfig.field_discount_per_s
     if weights.discount_per_s is not None:
+        # A mission's discount is every kind's, the hierarchical planner's too.
         dwa = replace(dwa, discount_per_s=weights.discount_per_s)
+        field_discount = weights.discount_per_s
     overrides = weights.critic_overrides()
     global_planner = GlobalConfig()
     if overrides:
@@ -126,6 +129,7 @@ def planner_config(mission: Mission, camera: CameraModel | None = None) -> Plann
         dwa=dwa,
         global_planner=global_planner,
         goal_tolerance_m=mission.goal_tolerance_m,
+        field_discount_per_s=field_discount,
     )
 
 

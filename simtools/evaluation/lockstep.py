@@ -272,6 +272,7 @@ def eval_planner_config(
     dwa = replace(cfg.dwa, objective=setup.objective)
     if setup.discount_per_s is not None:
         dwa = replace(dwa, discount_per_s=setup.discount_per_s)
+        cfg = replace(cfg, field_discount_per_s=setup.discount_per_s)
     return replace(cfg, dwa=dwa, adapt_budget=False)
 
 

@@ -317,9 +317,10 @@ def test_a_crafted_flight_crosses_the_unreliable_distance_computed_by_hand(
     dense: tuple[World, FlightResult],
 ) -> None:
     _, r = dense
-    # Straight north from 10 m to 3 m short of 50 m: 37 m flown, 6 m of it over the band;
-    # a planner period moves 0.4 m (4 m/s at 10 Hz), the scoring's resolution.
-    assert r.score.flight_m == pytest.approx(37.0, abs=0.6)
+    # Straight north from 10 m to 1.5 m short of 50 m (half the 3 m tolerance, where the
+    # goal counts as reached): 38.5 m flown, 6 m of it over the band; a planner period
+    # moves 0.4 m (4 m/s at 10 Hz), the scoring's resolution.
+    assert r.score.flight_m == pytest.approx(38.5, abs=0.6)
     assert r.score.unreliable_m == pytest.approx(BAND_M[1] - BAND_M[0], abs=0.6)
     assert np.abs(r.true_ne_m[:, 1] - START[1]).max() < 0.5  # it did fly straight
     assert r.reached and r.reached_true

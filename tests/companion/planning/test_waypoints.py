@@ -88,7 +88,10 @@ def fly_waypoints(
         out = step(state, PlannerInputs(vehicle, pmap, waypoints[index], t), cfg)
         state = out.state
         held = held and out.recovery_level == 0
-        if out.at_goal:
+        # As the mission runner counts: a waypoint within the tolerance, the goal (the
+        # last) where the planner says it has arrived (within half of it).
+        last = index == len(waypoints) - 1
+        if out.at_goal if last else math.dist((n, e), waypoints[index]) < cfg.goal_tolerance_m:
             arrivals.append(Arrival(index, t, out.recovery_level))
             index += 1  # the runner moves on; the planner sees it next cycle
         d = out.decision
