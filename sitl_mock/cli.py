@@ -141,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument("--packet-loss", type=float, default=0.0, help="probability 0..1")
     faults.add_argument("--latency-ms", type=float, default=0.0)
     faults.add_argument(
+        "--jitter-ms",
+        type=float,
+        default=0.0,
+        help="a further delay per packet, uniform in [0, JITTER_MS)",
+    )
+    faults.add_argument(
         "--cut",
         type=_window,
         action="append",
@@ -251,6 +257,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     plan = FaultPlan(
         packet_loss=args.packet_loss,
         latency_s=args.latency_ms / 1000.0,
+        jitter_s=args.jitter_ms / 1000.0,
         link_cuts=tuple(args.cut),
         heartbeat_outages=tuple(args.heartbeat_stop),
         refused_commands=frozenset(args.refuse),

@@ -55,6 +55,8 @@ class FaultPlan:
     Attributes:
         packet_loss: probability in [0, 1) that any one packet, either way, is lost.
         latency_s: delay added to every packet, either way, seconds.
+        jitter_s: a further delay drawn uniformly from [0, jitter_s) for each packet,
+            seconds; packets may then arrive out of order, as on a real radio link.
         link_cuts: windows in which nothing passes either way.
         heartbeat_outages: windows in which no HEARTBEAT is sent (all else is).
         refused_commands: MAV_CMD ids answered with MAV_RESULT_DENIED.
@@ -68,6 +70,7 @@ class FaultPlan:
 
     packet_loss: float = 0.0
     latency_s: float = 0.0
+    jitter_s: float = 0.0
     link_cuts: tuple[TimeWindow, ...] = ()
     heartbeat_outages: tuple[TimeWindow, ...] = ()
     refused_commands: frozenset[int] = field(default_factory=frozenset)
@@ -80,6 +83,8 @@ class FaultPlan:
             raise ValueError(f"FaultPlan.packet_loss: must be in [0, 1), got {self.packet_loss}")
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0.0):
             raise ValueError(f"FaultPlan.latency_s: must be finite and >= 0, got {self.latency_s}")
+        if not (math.isfinite(self.jitter_s) and self.jitter_s >= 0.0):
+            raise ValueError(f"FaultPlan.jitter_s: must be finite and >= 0, got {self.jitter_s}")
         overlap = self.refused_commands & self.ignored_commands
         if overlap:
             raise ValueError(f"FaultPlan: commands {sorted(overlap)} are both refused and ignored")
@@ -90,6 +95,10 @@ class FaultPlan:
                 f"(0..{_MAX_MESSAGE_ID})"
             )
         object.__setattr__(self, "silenced_messages", tuple(sorted(set(self.silenced_messages))))
+
+    def delay_s(self, draw: float) -> float:
+        """The delay of one packet, seconds, for ``draw`` uniform in [0, 1)."""
+        return self.latency_s + draw * self.jitter_s
 
     def link_cut(self, t_s: float) -> bool:
         return _in_any(self.link_cuts, t_s)

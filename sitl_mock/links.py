@@ -138,11 +138,15 @@ class Channel:
             return True
         return plan.packet_loss > 0 and self._rng.random() < plan.packet_loss
 
+    def _delay_s(self) -> float:
+        plan = self._sink.faults()
+        return plan.delay_s(self._rng.random() if plan.jitter_s > 0 else 0.0)
+
     def _faulty_write(self, data: bytes) -> None:
         if self._lost():
             return
         self.sent += 1
-        latency = self._sink.faults().latency_s
+        latency = self._delay_s()
         if latency > 0:
             self._loop.call_later(latency, self._raw_write, data)
         else:
@@ -159,7 +163,7 @@ class Channel:
             if msg.get_type() == "BAD_DATA" or self._lost():
                 continue
             self.received += 1
-            latency = self._sink.faults().latency_s
+            latency = self._delay_s()
             if latency > 0:
                 self._loop.call_later(latency, self._sink.on_message, self, msg)
             else:

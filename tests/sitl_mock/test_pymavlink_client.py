@@ -217,6 +217,38 @@ def test_packet_loss_and_latency() -> None:
 
 
 @pytest.mark.slow
+def test_jitter_spreads_the_round_trips_over_latency_plus_jitter() -> None:
+    # 100 ms each way plus up to 150 ms of jitter each way: round trips in
+    # [0.2, 0.5) s, spread over that range (no loss, so every ping is answered).
+    plan = FaultPlan(latency_s=0.1, jitter_s=0.15, seed=5)
+    with flying_mock("px4", ask_for_streams=False, faults=plan) as (_, pilot):
+        pilot.pump(1.0)
+        sent: dict[int, float] = {}
+        for seq in range(30):
+            sent[seq] = time.time()
+            pilot.conn.mav.ping_send(int(sent[seq] * 1e6), seq, 0, 0)
+            pilot.pump(0.1)
+        pilot.pump(0.8)
+        rtts = [
+            g._timestamp - sent[g.seq]
+            for g in pilot.received("PING")
+            if g.target_system == 255 and g.seq in sent
+        ]
+    assert len(rtts) >= 25, rtts
+    assert min(rtts) >= 0.19 and max(rtts) <= 0.56, rtts
+    # Jitter, not a fixed delay: the round trips spread over most of the 0.3 s range.
+    assert max(rtts) - min(rtts) > 0.12, rtts
+
+
+def test_a_packet_delay_is_latency_plus_a_share_of_the_jitter() -> None:
+    plan = FaultPlan(latency_s=0.1, jitter_s=0.2)
+    assert plan.delay_s(0.0) == pytest.approx(0.1)
+    assert plan.delay_s(0.5) == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="jitter_s"):
+        FaultPlan(jitter_s=-0.1)
+
+
+@pytest.mark.slow
 def test_truth_and_estimate_logged(tmp_path: Path) -> None:
     log_path = tmp_path / "truth.csv"
     with flying_mock("px4", truth_log=log_path) as (_, pilot):
