@@ -126,6 +126,8 @@ class UdpRelay:
         self.companion_port = companion_port
         self._cut_from = 0.0
         self._cut_until = 0.0
+        self._drop_ids: frozenset[int] = frozenset()
+        self._drop_until = 0.0
         self.setpoints: list[RelayedSetpoint] = []
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
@@ -139,6 +141,10 @@ class UdpRelay:
     def _cut(self) -> bool:
         return time.monotonic() < self._cut_until
 
+    def _dropped(self, data: bytes) -> bool:
+        """Whether this datagram from the vehicle is one :meth:`drop` holds back now."""
+        return time.monotonic() < self._drop_until and _message_id(data) in self._drop_ids
+
     def start(self) -> UdpRelay:
         self._thread = _LoopThread("udp-relay")
         self._thread.run(self._open())
@@ -151,6 +157,8 @@ class UdpRelay:
         class FromVehicle(asyncio.DatagramProtocol):
             def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
                 relay._vehicle_addr = addr
+                if relay._dropped(data):
+                    return
                 if not relay._cut() and relay._to_companion is not None:
                     relay._to_companion.sendto(data, ("127.0.0.1", relay.companion_port))
 
@@ -221,6 +229,13 @@ class UdpRelay:
         self._cut_from = time.monotonic()
         self._cut_until = self._cut_from + duration_s
 
+    def drop(self, message_ids: frozenset[int], duration_s: float) -> None:
+        """Hold back the vehicle's messages with these ids for ``duration_s`` from now
+        (e.g. HEARTBEAT only: the link looks dead to the companion while the telemetry
+        still flows). One MAVLink message per datagram, as the mock and PX4 send them."""
+        self._drop_ids = message_ids
+        self._drop_until = time.monotonic() + duration_s
+
     def close(self) -> None:
         if self._thread is None:
             return
@@ -242,6 +257,15 @@ class UdpRelay:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _message_id(data: bytes) -> int | None:
+    """The message id of the MAVLink 1 or 2 frame at the start of ``data``; None if none."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | data[8] << 8 | data[9] << 16
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return None
 
 
 class TcpRelay:

@@ -119,3 +119,27 @@ def test_a_relay_that_cannot_read_in_time_still_notes_when_each_setpoint_arrived
     assert len(seen) == 30 and max(gaps) < 0.1, (len(seen), max(gaps))
     during = [s for s in seen if t0 < s.time_s < t0 + held_s]
     assert len(during) >= 5, len(during)
+
+
+def attitude() -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    return bytes(mavlink.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0).pack(mav))
+
+
+def test_drop_holds_back_only_the_named_messages_for_its_duration(
+    vehicle: socket.socket,
+) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as companion:
+        companion.bind(("127.0.0.1", 0))
+        companion.settimeout(0.5)
+        with UdpRelay(free_port(), companion.getsockname()[1]) as relay:
+            relay.drop(frozenset({0}), 0.6)  # HEARTBEAT, for 0.6 s
+            for _ in range(3):
+                vehicle.sendto(heartbeat(), ("127.0.0.1", relay.vehicle_port))
+                vehicle.sendto(attitude(), ("127.0.0.1", relay.vehicle_port))
+            during = [companion.recv(512) for _ in range(3)]
+            time.sleep(0.7)
+            vehicle.sendto(heartbeat(), ("127.0.0.1", relay.vehicle_port))
+            after = companion.recv(512)
+    assert during == [attitude()] * 3  # the heartbeats were held back, the rest passed
+    assert after == heartbeat()
