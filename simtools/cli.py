@@ -41,7 +41,7 @@ def _point(text: str) -> tuple[float, float]:
 
 
 def add_commands(sub: Any, groups: dict[str, Any]) -> None:
-    """Register ``demo``, ``plan``, ``train gate`` and ``eval gate``."""
+    """Register ``demo``, ``plan``, ``faults run``, ``train gate`` and ``eval gate``."""
     demo = sub.add_parser("demo", help="fly a mission against the bundled mock vehicle")
     demo.add_argument("--mission", type=Path, default=None, help="mission YAML")
     demo.add_argument("--flavour", choices=["px4", "ardupilot"], default="px4")
@@ -95,6 +95,17 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
         help="semantic-dwa recovers without a global path (commits straight to the goal)",
     )
     plan.set_defaults(handler=_plan)
+
+    faults = sub.add_parser("faults", help="the fault matrix (docs/faults.md)")
+    faults_sub = faults.add_subparsers(dest="faults_command", required=True)
+    frun = faults_sub.add_parser("run", help="fly the fault scenarios and measure each")
+    frun.add_argument("--only", nargs="+", default=[], metavar="NAME", help="these rows only")
+    frun.add_argument("--autopilot", choices=["mock", "arducopter", "both"], default="both")
+    frun.add_argument("--out", type=Path, default=None, help="write the table (docs/faults.md)")
+    frun.add_argument(
+        "--workdir", type=Path, default=Path("runs/faults"), help="each row's logs go here"
+    )
+    frun.set_defaults(handler=_faults_run)
 
     gate = groups["train"].add_parser("gate", help="train the keyframe gate on flights over worlds")
     gate.add_argument(
@@ -277,6 +288,12 @@ def _eval_flights(args: argparse.Namespace) -> int:
         f"flights={len(rows)} reached={reached}/{len(rows)} reached_true={reached_true}/{len(rows)}"
     )
     return 0
+
+
+def _faults_run(args: argparse.Namespace) -> int:
+    from simtools.faults.matrix import main
+
+    return main(args.only, args.autopilot, args.out, args.workdir)
 
 
 def _eval_all(args: argparse.Namespace) -> int:

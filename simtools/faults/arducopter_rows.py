@@ -23,7 +23,7 @@ from simtools.arducopter import BINARY
 from simtools.arducopter_flight import Rig, rig, start_companion
 from simtools.faults.actions import RESTART_SEC_S
 from simtools.faults.observe import Observation, TruthRow, fmt_s
-from simtools.faults.rig import GOAL_NE_M, MISSION_YAML, NotRunnable, in_transit
+from simtools.faults.rig import GOAL_NE_M, MISSION_YAML, MockSetup, NotRunnable, in_transit
 from simtools.faults.scenario import Scenario
 from simtools.processes import stop_process
 
@@ -94,11 +94,7 @@ async def fly_arducopter(scenario: Scenario, workdir: Path) -> Observation:
         if procs[-1].returncode is None and fault_s is None:
             notes["timeout"] = f"no fault injected within {LIMIT_S:.0f} s"
         # Watch what the autopilot does on its own (or the restarted companion).
-        watch_until = time.monotonic() + scenario.setup.after_s
-        while time.monotonic() < watch_until and (
-            procs[-1].returncode is None or not restart or len(procs) == 2
-        ):
-            await asyncio.sleep(0.5)
+        await asyncio.sleep(scenario.setup.after_s)
         codes: list[int | None] = [p.returncode for p in procs]
         for p in procs:
             with contextlib.suppress(ProcessLookupError):
@@ -157,8 +153,71 @@ def _last_setpoint(obs: Observation) -> str:
 
 def _restart_figures(obs: Observation) -> str:
     second = obs.logs[1].splitlines() if len(obs.logs) > 1 else []
-    text = next((line for line in reversed(second) if "mission:" in line or "companion:" in line), "")
+    text = next(
+        (line for line in reversed(second) if "mission:" in line or "companion:" in line), ""
+    )
     return _figures(obs) + f"; restarted companion's last word: {text[-160:] or 'none'}"
 
 
-ARDUCOPTER_ROWS: tuple[Scenario, ...] = ()
+def _kill_check(obs: Observation) -> bool:
+    after = obs.after_fault()
+    return (
+        obs.exit_codes[:1] == (-9,)
+        and (obs.stopped_s() or 99.0) < 6.0
+        and bool(after)
+        and after[-1].armed
+        and after[-1].altitude_m > 5.0
+    )
+
+
+def _term_check(obs: Observation) -> bool:
+    return (
+        obs.exit_codes[:1] == (4,)
+        and obs.outcome() == "aborted"
+        and (obs.stopped_s() or 99.0) < 3.0
+        and not obs.crashed()
+    )
+
+
+def _restart_check(obs: Observation) -> bool:
+    return (
+        len(obs.exit_codes) == 2
+        and obs.exit_codes[1] is not None
+        and obs.exit_codes[1] >= 0
+        and not obs.reached_goal()
+    )
+
+
+ARDUCOPTER_ROWS: tuple[Scenario, ...] = (
+    Scenario(
+        "arducopter-sigkill-transit",
+        "the companion killed with SIGKILL in the transit (GUIDED, 4 m/s north)",
+        "ArduCopter's GUID_TIMEOUT (3 s) stops the vehicle, which then hovers in GUIDED; "
+        "no failsafe acts (FS_GCS_ENABLE 0 by default): stopped within 6 s, still armed "
+        "in the air 20 s later",
+        _kill_check,
+        autopilot="arducopter",
+        setup=MockSetup(inject={"signal": int(signal.SIGKILL)}, after_s=20.0),
+        measure=_figures,
+    ),
+    Scenario(
+        "arducopter-sigterm-transit",
+        "SIGTERM (systemd stop) in the transit",
+        "the failsafe path: BRAKE then LOITER, stopped within 3 s, exit 4",
+        _term_check,
+        autopilot="arducopter",
+        setup=MockSetup(inject={"signal": int(signal.SIGTERM)}, after_s=5.0),
+        measure=_figures,
+    ),
+    Scenario(
+        "arducopter-crash-restart-armed",
+        "SIGKILL in the transit, the same command line again 3 s later (systemd "
+        "Restart=on-failure, RestartSec=3), the vehicle armed in the air",
+        "the restarted companion does not fly the mission again from preflight: it "
+        "leaves the vehicle holding (or lands it) and exits without a crash",
+        _restart_check,
+        autopilot="arducopter",
+        setup=MockSetup(inject={"signal": int(signal.SIGKILL), "restart": True}, after_s=60.0),
+        measure=_restart_figures,
+    ),
+)

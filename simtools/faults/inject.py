@@ -17,9 +17,11 @@ The module patches only attributes it names and then calls :func:`companion.cli.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import os
 import resource
+import signal
 import sys
 import threading
 import time
@@ -29,6 +31,9 @@ import companion.runtime.steps as steps
 from companion.cli import main
 
 ENV = "COMPANION_FAULT"
+# steps.plan_step calls the planner through this module attribute (patched here, as
+# the flight tests patch it).
+PLANNER = "planner_step"
 
 
 class InjectedFault(RuntimeError):
@@ -53,7 +58,7 @@ def _raise_in(step: str, north_m: float) -> None:
 
 
 def _clock_jump(jump_s: float, north_m: float) -> None:
-    real_step = steps.planner_step
+    real_step = getattr(steps, PLANNER)
     real_time, real_time_ns = time.time, time.time_ns
     jumped = threading.Event()
 
@@ -69,7 +74,7 @@ def _clock_jump(jump_s: float, north_m: float) -> None:
     def fake_time_ns() -> int:
         return real_time_ns() + (int(jump_s * 1e9) if jumped.is_set() else 0)
 
-    steps.planner_step = step  # type: ignore[assignment]
+    setattr(steps, PLANNER, step)
     time.time = fake_time
     time.time_ns = fake_time_ns
 
@@ -90,5 +95,8 @@ def plant(spec: dict[str, Any]) -> None:
 
 
 if __name__ == "__main__":
+    # The matrix sends SIGUSR1 to a companion still running past its row's limit:
+    # every thread's stack goes to the log, to say where it hangs.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     plant(json.loads(os.environ.get(ENV, "{}")))
     sys.exit(main(sys.argv[1:]))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime
+import os
 import platform
 import subprocess
 import time
@@ -67,17 +68,22 @@ async def observe(scenario: Scenario, workdir: Path) -> Observation:
 async def run_one(scenario: Scenario, workdir: Path) -> Verdict:
     """Fly one row and judge it."""
     started = time.monotonic()
+    load = os.getloadavg()[0]
     try:
         obs = await observe(scenario, workdir / scenario.name)
     except NotRunnable as exc:
         return Verdict(scenario, False, f"not run here: {exc}", time.monotonic() - started)
     except Exception as exc:  # the harness failed: say so in the row
         tail = traceback.format_exc(limit=3).strip().splitlines()[-1]
-        return Verdict(scenario, False, f"harness error: {exc!r} ({tail})", time.monotonic() - started)
+        return Verdict(
+            scenario, False, f"harness error: {exc!r} ({tail})", time.monotonic() - started
+        )
     own = scenario.measure(obs)
     measured = summary(obs) + (f"; {own}" if own else "")
     if obs.notes.get("timeout"):
         measured += f"; {obs.notes['timeout']}"
+    # The machine's 1-minute load when the row began: flights hold real-time deadlines.
+    measured += f"; load {load:.1f}"
     return Verdict(scenario, scenario.check(obs), measured, time.monotonic() - started)
 
 
@@ -113,7 +119,10 @@ def render(verdicts: Sequence[Verdict], command: str) -> str:
         "side (the mock's truth log; the autopilot's own HEARTBEAT and LOCAL_POSITION_NED "
         "through the tap), the setpoints as they reached the vehicle, and the "
         "companion's exit code and log. Times after the fault are from the injection; "
-        "'stopped' is the first moment the horizontal speed stayed under 0.3 m/s.",
+        "'stopped' is the first moment the horizontal speed stayed under 0.3 m/s. "
+        "'load' is the machine's 1-minute load average when the row began (the mock, "
+        "the companion and the autopilot hold real-time deadlines; a load well above the "
+        f"{os.cpu_count()} cores starves them).",
         "",
         "Exit codes: 0 done, 4 aborted by a failsafe, 2 refused, 1 other errors; a "
         "negative code is the signal that ended the process (-9 SIGKILL, sent by the row). "
@@ -138,8 +147,10 @@ def main(names: Sequence[str], autopilot: str, out: Path | None, workdir: Path) 
     scenarios = select(names, autopilot)
     verdicts = asyncio.run(run_matrix(scenarios, workdir))
     if out is not None:
-        command = "companion faults run --autopilot " + autopilot + (
-            " --only " + " ".join(names) if names else ""
+        command = (
+            "companion faults run --autopilot "
+            + autopilot
+            + (" --only " + " ".join(names) if names else "")
         )
         out.write_text(render(verdicts, command), encoding="utf-8")
         print(f"wrote {out}")

@@ -57,7 +57,9 @@ def done_or_aborted_safely(obs: Observation) -> bool:
 def held(obs: Observation) -> bool:
     """Aborted, the vehicle stopped and holding at the end, nothing moving sent after."""
     end = obs.end()
-    return aborted(obs) and end is not None and end.mode in HOLD_MODES and obs.stopped_s() is not None
+    return (
+        aborted(obs) and end is not None and end.mode in HOLD_MODES and obs.stopped_s() is not None
+    )
 
 
 def stop_figures(obs: Observation) -> str:
@@ -147,7 +149,6 @@ ROWS: tuple[Scenario, ...] = (
         "done, exit 0, goal reached, landed and disarmed",
         done,
         measure=gap_figures,
-        ci=True,
     ),
     _loss(5, done, "done, exit 0 (MAVSDK re-sends commands; setpoints stream at 20 Hz)"),
     _loss(20, done, "done, exit 0"),
@@ -201,6 +202,7 @@ ROWS: tuple[Scenario, ...] = (
         "never armed, never airborne; the mission aborts before take-off, exit 4",
         lambda o: aborted(o) and not o.ever_armed(),
         setup=MockSetup(mock_args=("--refuse", "400")),
+        ci=True,
     ),
     Scenario(
         "offboard-refused",
@@ -229,9 +231,9 @@ ROWS: tuple[Scenario, ...] = (
         "the companion killed with SIGKILL in the transit",
         "the autopilot's own offboard-loss failsafe (COM_OF_LOSS_T 1 s, then Position) "
         "stops the vehicle within 3 s, less than 8 m further on",
-        lambda o: o.exit_codes[:1] == (-9,)
-        and (o.stopped_s() or 99.0) < 3.0
-        and o.flown_after_m() < 8.0,
+        lambda o: (
+            o.exit_codes[:1] == (-9,) and (o.stopped_s() or 99.0) < 3.0 and o.flown_after_m() < 8.0
+        ),
         setup=MockSetup(after_s=10.0),
         trigger=in_transit(),
         action=send_signal(signal.SIGKILL),
@@ -253,17 +255,21 @@ ROWS: tuple[Scenario, ...] = (
         "(systemd Restart=on-failure, RestartSec=3), the vehicle still armed in the air",
         "the restarted companion does not fly the mission again from preflight over a "
         "vehicle in the air: it leaves it holding (or lands it) and exits without a crash",
-        lambda o: len(o.exit_codes) == 2
-        and o.exit_codes[1] is not None
-        and o.exit_codes[1] >= 0
-        and safe_end(o)
-        and not o.reached_goal(),
+        lambda o: (
+            len(o.exit_codes) == 2
+            and o.exit_codes[1] is not None
+            and o.exit_codes[1] >= 0
+            and safe_end(o)
+            and not o.reached_goal()
+        ),
         setup=MockSetup(after_s=5.0, limit_s=150.0),
         trigger=in_transit(),
         action=crash_and_restart(),
-        measure=lambda o: stop_figures(o)
-        + "; restarted companion: "
-        + (o.logs[1].splitlines()[-1][:160] if len(o.logs) > 1 and o.logs[1] else "no log"),
+        measure=lambda o: (
+            stop_figures(o)
+            + "; restarted companion: "
+            + (o.logs[1].splitlines()[-1][:160] if len(o.logs) > 1 and o.logs[1] else "no log")
+        ),
     ),
     _camera(
         "camera-dead-transit",
@@ -343,15 +349,13 @@ ROWS: tuple[Scenario, ...] = (
     Scenario(
         "log-dev-full",
         "--log /dev/full: every write fails with ENOSPC from the start",
-        "refused before arming or flown without a log; never a signal, never armed "
-        "and left",
+        "refused before arming or flown without a log; never a signal, never armed and left",
         lambda o: not o.crashed() and safe_end(o),
         setup=MockSetup(log_path="/dev/full"),
     ),
     Scenario(
         "clock-jump-forward",
-        "the wall clock (time.time) jumps +1 h in the transit (NTP step on a board "
-        "without RTC)",
+        "the wall clock (time.time) jumps +1 h in the transit (NTP step on a board without RTC)",
         "no effect on the flight (it runs on monotonic and vehicle time): done, exit 0",
         done,
         setup=MockSetup(inject={"clock_jump_s": 3600.0, "north_m": 12.0}),

@@ -131,7 +131,9 @@ class Observation:
     def reached_goal(self, tolerance_m: float = 4.0) -> bool:
         """Came within ``tolerance_m`` of the goal at some point, armed."""
         n, e = self.goal_ne_m
-        return any(r.armed and math.hypot(r.north_m - n, r.east_m - e) <= tolerance_m for r in self.rows)
+        return any(
+            r.armed and math.hypot(r.north_m - n, r.east_m - e) <= tolerance_m for r in self.rows
+        )
 
     def landed_disarmed(self) -> bool:
         end = self.end()
@@ -146,9 +148,7 @@ class Observation:
     # ---- the setpoints at the vehicle --------------------------------------------
 
     def largest_setpoint_gap_s(self) -> float:
-        return max(
-            (b - a for a, b in itertools.pairwise(self.setpoint_times_s)), default=math.inf
-        )
+        return max((b - a for a, b in itertools.pairwise(self.setpoint_times_s)), default=math.inf)
 
     def first_zero_setpoint_s(self) -> float | None:
         """Seconds from the fault to the first zero horizontal setpoint at the vehicle."""
@@ -193,9 +193,9 @@ class Observation:
     def crashed(self) -> bool:
         """A traceback, a FATAL or an exit by a signal the run did not send."""
         sent = {int(v) for v in self.notes.get("signals_sent", "").split(",") if v}
-        return any(
-            "Traceback" in log or "FATAL" in log for log in self.logs
-        ) or any(c is not None and c < 0 and -c not in sent for c in self.exit_codes)
+        return any("Traceback" in log or "FATAL" in log for log in self.logs) or any(
+            c is not None and c < 0 and -c not in sent for c in self.exit_codes
+        )
 
 
 def fmt_s(value: float | None) -> str:
@@ -207,7 +207,8 @@ def summary(obs: Observation) -> str:
     end = obs.end()
     parts = [
         "exit " + "/".join("-" if c is None else str(c) for c in obs.exit_codes),
-        "outcome " + ("/".join(o for o in (obs.outcome(i) for i in range(len(obs.result_lines))) if o) or "-"),
+        "outcome "
+        + ("/".join(o for o in (obs.outcome(i) for i in range(len(obs.result_lines))) if o) or "-"),
         "goal reached" if obs.reached_goal() else "goal not reached",
     ]
     if obs.fault_s is not None:

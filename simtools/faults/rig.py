@@ -263,9 +263,7 @@ async def _fly(rig: MockRig, trigger: Trigger | None, action: Action | None) -> 
                 rig.camera = camera
                 async with contextlib.AsyncExitStack() as stack:
                     if setup.service:
-                        rig.broker = await stack.enter_async_context(
-                            Mosquitto(workdir / "broker")
-                        )
+                        rig.broker = await stack.enter_async_context(Mosquitto(workdir / "broker"))
                     await rig.start_companion()
                     if setup.service:
                         await _start_over_mqtt(rig)
@@ -292,7 +290,10 @@ async def _fly(rig: MockRig, trigger: Trigger | None, action: Action | None) -> 
                             break
                         await asyncio.sleep(0.1)
                     else:
-                        rig.notes["timeout"] = f"still flying after {setup.limit_s:.0f} s"
+                        rig.notes["timeout"] = f"still running after {setup.limit_s:.0f} s"
+                        for proc in rig.companions:
+                            if proc.returncode is None:  # its stacks into its log
+                                proc.send_signal(signal.SIGUSR1)
                     await asyncio.sleep(setup.after_s)
                     codes: list[int | None] = []
                     for proc in rig.companions:
