@@ -15,7 +15,7 @@ import platform
 import subprocess
 import time
 import traceback
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from simtools.faults.arducopter_rows import ARDUCOPTER_ROWS, fly_arducopter
@@ -87,13 +87,20 @@ async def run_one(scenario: Scenario, workdir: Path) -> Verdict:
     return Verdict(scenario, scenario.check(obs), measured, time.monotonic() - started)
 
 
-async def run_matrix(scenarios: Iterable[Scenario], workdir: Path) -> list[Verdict]:
-    verdicts = []
+async def run_matrix(
+    scenarios: Iterable[Scenario],
+    workdir: Path,
+    after_each: Callable[[list[Verdict]], None] | None = None,
+) -> list[Verdict]:
+    """Every scenario in turn; ``after_each`` gets the verdicts so far after each."""
+    verdicts: list[Verdict] = []
     for scenario in scenarios:
         verdict = await run_one(scenario, workdir)
         mark = "pass" if verdict.passed else "FAIL"
         print(f"{mark} {scenario.name} ({verdict.wall_s:.0f} s): {verdict.measured}", flush=True)
         verdicts.append(verdict)
+        if after_each is not None:
+            after_each(verdicts)
     return verdicts
 
 
@@ -101,8 +108,9 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
-def render(verdicts: Sequence[Verdict], command: str) -> str:
-    """docs/faults.md: one table, then what nothing covers."""
+def render(verdicts: Sequence[Verdict], command: str, pending: Sequence[Scenario] = ()) -> str:
+    """docs/faults.md: one table, then what nothing covers. ``pending``: rows not run
+    yet (the page is rewritten after every row), listed as such."""
     passed = sum(v.passed for v in verdicts)
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
@@ -112,7 +120,7 @@ def render(verdicts: Sequence[Verdict], command: str) -> str:
         "",
         f"Measured by `{command}` on {datetime.date.today().isoformat()} (commit "
         f"{commit or 'unknown'}, {platform.machine()}, {platform.python_version()}): "
-        f"{len(verdicts)} scenarios, {passed} pass. Each row is one flight; the "
+        f"{len(verdicts)} scenarios run, {passed} pass. Each row is one flight; the "
         "mock rows fly 40 m north at 10 m and 4 m/s and land at the goal "
         "(`simtools/faults/rig.py`), the ArduCopter rows fly the real SITL "
         "(`../shared/sitl/arducopter`, default parameters). Measured from the vehicle's "
@@ -137,22 +145,33 @@ def render(verdicts: Sequence[Verdict], command: str) -> str:
             f"| {k} | `{s.name}` | {s.autopilot} | {_cell(s.injected)} | {_cell(s.expected)} "
             f"| {_cell(v.measured)} | {'pass' if v.passed else '**FAIL**'} |"
         )
+    for k, s in enumerate(pending, len(verdicts) + 1):
+        lines.append(
+            f"| {k} | `{s.name}` | {s.autopilot} | {_cell(s.injected)} | {_cell(s.expected)} "
+            "| not run yet | - |"
+        )
     lines += ["", "## What nothing covers", ""]
     lines += [f"- {u}" for u in UNCOVERED]
     return "\n".join(lines) + "\n"
 
 
 def main(names: Sequence[str], autopilot: str, out: Path | None, workdir: Path) -> int:
-    """``companion faults run``: 0 when every row passed, 1 otherwise."""
+    """``companion faults run``: 0 when every row passed, 1 otherwise. The page is
+    rewritten after every row (rows still to run listed as such)."""
     scenarios = select(names, autopilot)
-    verdicts = asyncio.run(run_matrix(scenarios, workdir))
+    command = "companion faults run --autopilot " + autopilot
+    if names:
+        command += " --only " + " ".join(names)
     if out is not None:
-        command = (
-            "companion faults run --autopilot "
-            + autopilot
-            + (" --only " + " ".join(names) if names else "")
-        )
-        out.write_text(render(verdicts, command), encoding="utf-8")
+        command += f" --out {out}"
+
+    def write(verdicts: list[Verdict]) -> None:
+        if out is not None:
+            page = render(verdicts, command, scenarios[len(verdicts) :])
+            out.write_text(page, encoding="utf-8")
+
+    verdicts = asyncio.run(run_matrix(scenarios, workdir, write))
+    if out is not None:
         print(f"wrote {out}")
     return 0 if all(v.passed for v in verdicts) else 1
 

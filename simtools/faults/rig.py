@@ -67,7 +67,7 @@ class MockSetup:
     service: bool = False
     log_path: str | None = None
     tmpfs_bytes: int | None = None  # the flight log on a tmpfs this small (root only)
-    limit_s: float = 110.0
+    limit_s: float = 95.0
     after_s: float = 3.0  # the vehicle watched this long after the companion ended
 
 

@@ -68,7 +68,7 @@ def test_the_page_has_one_row_per_verdict_and_what_nothing_covers() -> None:
     assert len(table) == 2
     assert "exit 0 \\| done" in table[0] and table[0].endswith("| pass |")
     assert table[1].endswith("| **FAIL** |")
-    assert "2 scenarios, 1 pass" in page
+    assert "2 scenarios run, 1 pass" in page
     assert all(u in page for u in UNCOVERED)
 
 
