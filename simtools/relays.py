@@ -223,6 +223,14 @@ class UdpRelay:
         if self._to_companion is not None:
             self._to_companion.sendto(data, ("127.0.0.1", self.companion_port))
 
+    def send_to_vehicle(self, data: bytes) -> None:
+        """Send ``data`` to the vehicle as one datagram from the companion's side (a
+        second client on the link: a ground station). Safe from any thread; dropped
+        before the vehicle's first datagram."""
+        thread, transport, addr = self._thread, self._to_vehicle, self._vehicle_addr
+        if thread is not None and transport is not None and addr is not None:
+            thread.loop.call_soon_threadsafe(transport.sendto, data, addr)
+
     def cut(self, duration_s: float) -> None:
         """Drop every datagram both ways for ``duration_s`` from now: toward the vehicle
         by the kernel's receive time, toward the companion by the time it is read."""

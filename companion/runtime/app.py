@@ -328,6 +328,7 @@ class Application(Flight):
         which ranks them (:class:`~companion.runtime.mission_runner.Interrupt`)."""
         fs = self.config.failsafe
         fence = self.mission.geofence
+        not_offboard_since: float | None = None
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
@@ -348,7 +349,19 @@ class Application(Flight):
                         "geofence", "outside the geofence" if outside else "above the ceiling"
                     )
             if phase is not Phase.TRANSIT:
+                not_offboard_since = None
                 continue
+            # The autopilot's failsafe (offboard loss) or a pilot took the vehicle out
+            # of offboard: the mission cannot go on, and must not take it back.
+            mode = self.flight_mode
+            if mode in ("OFFBOARD", "UNKNOWN"):
+                not_offboard_since = None
+            elif not_offboard_since is None:
+                not_offboard_since = now
+            elif now - not_offboard_since > fs.hold_after_s:
+                self.runner.request_release(
+                    "autopilot took over", f"flight mode {mode} for {fs.hold_after_s:.0f} s"
+                )
             camera_age = (
                 math.inf if self.last_frame_local_s is None else now - self.last_frame_local_s
             )

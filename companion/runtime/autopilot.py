@@ -141,6 +141,13 @@ class Autopilot:
         self.offboard_active = False
         self.link.offboard_started = False
 
+    def release(self, reason: str) -> None:
+        """Leave the vehicle to whoever took it out of offboard: no command now, and
+        none at the link's close (its failsafe stop would send HOLD)."""
+        log.warning("released: %s", reason)
+        self.offboard_active = False
+        self.link.offboard_started = False
+
     async def end_action(self, action: str) -> None:
         """The mission's end: ``land``, ``rtl`` or ``hold``."""
         if action == "hold":

@@ -123,6 +123,11 @@ class MissionRunner:
         """A landing or a return to launch is under way (nothing may turn it into a hover)."""
         return self._landing()
 
+    def request_release(self, kind: str, reason: str) -> None:
+        """The vehicle left offboard by someone else's hand: end the mission, command
+        nothing more (no hold: it would override the autopilot's or the pilot's mode)."""
+        self._request(Interrupt("release", kind, reason))
+
     def request_abort(self, reason: str) -> None:
         self._request(Interrupt("abort", "abort", reason))
 
@@ -376,6 +381,8 @@ class MissionRunner:
                 await self._end_action(interrupt.end_action or self.mission.end_action, wait=False)
             except Exception as exc:
                 self.host.event("error", "critical", f"end action failed: {exc!r}")
+        elif action == "release":
+            self.host.autopilot.release(reason)
         elif action == "rtl":  # a return, or the low-battery action (land)
             await self._return_or_land(interrupt.end_action or "rtl", reason)
 

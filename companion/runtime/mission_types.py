@@ -39,7 +39,8 @@ class Phase(enum.StrEnum):
 
 @dataclass(frozen=True)
 class Interrupt:
-    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort.
+    """A failsafe request. ``action``: rtl | end | link_lost | hold | abort | release
+    (the autopilot or a pilot took the vehicle out of offboard: command nothing more).
 
     ``end_action``: for ``end``, the action to carry out instead of the mission's
     (the MQTT ``land`` command), None: the mission's own; for ``rtl``, ``land``
@@ -58,7 +59,9 @@ class Interrupt:
         return _RANKS[self.action]
 
 
-_RANKS = {"abort": 0, "hold": 1, "link_lost": 2, "end": 3, "rtl": 4}
+# A release ranks above all: once the autopilot (its own failsafe) or a pilot has
+# taken the vehicle out of offboard, the companion must not command it back.
+_RANKS = {"abort": 0, "hold": 1, "link_lost": 2, "end": 3, "rtl": 4, "release": 5}
 
 
 class MissionHost(Protocol):

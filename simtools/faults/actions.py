@@ -10,6 +10,8 @@ from __future__ import annotations
 import asyncio
 import signal
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from simtools.faults.camera import CameraMode
 from simtools.faults.rig import Action, MockRig
 
@@ -28,6 +30,30 @@ def cut_link(duration_s: float) -> Action:
 def drop_heartbeats(duration_s: float) -> Action:
     async def act(rig: MockRig) -> None:
         rig.relay.drop(frozenset({HEARTBEAT_ID}), duration_s)
+
+    return act
+
+
+def pilot_mode(main_mode: int, sub_mode: int = 0) -> Action:
+    """A ground station on the same link (system 255) switches the PX4 vehicle to
+    ``main_mode``/``sub_mode`` with DO_SET_MODE, as a pilot taking over does."""
+
+    async def act(rig: MockRig) -> None:
+        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        msg = mavlink.MAVLink_command_long_message(
+            1,
+            1,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            0,
+            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            float(main_mode),
+            float(sub_mode),
+            0,
+            0,
+            0,
+            0,
+        )
+        rig.relay.send_to_vehicle(bytes(msg.pack(mav)))
 
     return act
 
@@ -108,5 +134,6 @@ __all__ = [
     "crash_and_restart",
     "cut_link",
     "drop_heartbeats",
+    "pilot_mode",
     "send_signal",
 ]

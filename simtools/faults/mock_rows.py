@@ -17,6 +17,7 @@ from simtools.faults.actions import (
     crash_and_restart,
     cut_link,
     drop_heartbeats,
+    pilot_mode,
     send_signal,
 )
 from simtools.faults.observe import Observation, fmt_s
@@ -174,9 +175,11 @@ ROWS: tuple[Scenario, ...] = (
     _cut(
         "transit",
         2,
-        lambda o: safe_end(o) and not o.crashed() and o.stopped_s() is not None,
+        lambda o: aborted(o) and safe_end(o) and o.stopped_s() is not None,
         "no setpoint for 2 s: the autopilot's offboard-loss failsafe (COM_OF_LOSS_T 1 s) "
-        "stops the vehicle; the companion does not fight it (done or exit 4)",
+        "switches to Position and stops the vehicle; no pose either, so perception "
+        "stalls; the companion aborts (a hold, or a release if it sees the mode first), "
+        "exit 4",
     ),
     _cut(
         "transit",
@@ -184,7 +187,6 @@ ROWS: tuple[Scenario, ...] = (
         lambda o: held(o) and o.log_has("link lost") and o.moving_setpoints_after(0.0) == 0,
         "link lost: no moving setpoint reaches the vehicle again; the autopilot stops it; "
         "once back: hold, exit 4",
-        ci=True,
     ),
     Scenario(
         "heartbeat-loss-transit",
@@ -195,6 +197,23 @@ ROWS: tuple[Scenario, ...] = (
         trigger=in_transit(),
         action=drop_heartbeats(6.0),
         measure=stop_figures,
+    ),
+    Scenario(
+        "pilot-takeover-transit",
+        "a ground station on the link switches the vehicle to POSCTL (DO_SET_MODE) in "
+        "the transit, as a pilot taking over",
+        "the companion sees the vehicle out of offboard for 2 s and releases it: no hold, "
+        "no command, exit 4; the vehicle stays in POSCTL where the pilot put it",
+        lambda o: (
+            aborted(o)
+            and o.log_has("autopilot took over")
+            and o.end() is not None
+            and o.end().mode == "POSCTL"
+        ),  # type: ignore[union-attr]
+        trigger=in_transit(),
+        action=pilot_mode(3),  # PX4 main mode 3: POSCTL
+        measure=stop_figures,
+        ci=True,
     ),
     Scenario(
         "arm-refused",
