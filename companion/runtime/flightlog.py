@@ -220,7 +220,13 @@ class FlightLog:
 
     def _close_after(self, exc: BaseException | None) -> None:
         if exc is None:
-            self.close()
+            try:
+                self.close()
+            except OSError as log_exc:
+                # A full or failing disk: the flight's outcome stands (a done mission
+                # made exit 1 would be restarted by systemd and flown again); the
+                # log's loss is reported, here and when the writer failed.
+                log.error("flight log %s: lost: %s", self.path, log_exc)
             return
         # Leaving on an exception: that one says what went wrong with the flight, so a
         # failing log is reported beside it rather than raised over it.

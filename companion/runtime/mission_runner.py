@@ -30,6 +30,10 @@ from companion.runtime.config import START_BATTERY_MARGIN_PCT, FailsafeConfig
 from companion.runtime.mission_types import Interrupt, MissionHost, Phase
 from mission.model import Mission
 
+# How long the armed flag is read before a mission starts on the ground: more than
+# a heartbeat period (1 s), so that a vehicle already armed cannot read as disarmed.
+ARMED_CHECK_S = 2.0
+
 log = logging.getLogger(__name__)
 
 
@@ -288,9 +292,18 @@ class MissionRunner:
             return await autopilot.healthy()
 
         await self._until("health OK", healthy, 90.0, 0.25)
-        if await autopilot.armed():
-            # A restarted companion must never take over a flight in progress.
-            raise CompanionError("the vehicle is already armed: not taking over a flight")
+        # A restarted companion must never take over a flight in progress. MAVSDK's
+        # armed flag reads False until a HEARTBEAT has reached its telemetry plugin,
+        # which may be up to a heartbeat period (1 s) after the health checks pass:
+        # a restart 3 s after a crash took a PX4 vehicle in the air back into
+        # OFFBOARD and flew the mission again (the fault matrix's crash-restart row).
+        deadline_s = time.monotonic() + ARMED_CHECK_S
+        while True:
+            if await autopilot.armed():
+                raise CompanionError("the vehicle is already armed: not taking over a flight")
+            if time.monotonic() >= deadline_s:
+                break
+            await asyncio.sleep(0.25)
 
         async def seeing() -> bool:
             return host.frames_seen > 0

@@ -217,7 +217,7 @@ ARDUCOPTER_ROWS: tuple[Scenario, ...] = (
         "leaves the vehicle holding (or lands it) and exits without a crash",
         _restart_check,
         autopilot="arducopter",
-        setup=MockSetup(inject={"signal": int(signal.SIGKILL), "restart": True}, after_s=60.0),
+        setup=MockSetup(inject={"signal": int(signal.SIGKILL), "restart": True}, after_s=25.0),
         measure=_restart_figures,
     ),
 )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import resource
 import threading
 import time
 from pathlib import Path
@@ -408,3 +409,26 @@ def test_a_failing_log_does_not_hide_the_flights_exception(
     with pytest.raises(KeyError, match="the flight's own"), FlightLog(tmp_path / "f.mcap") as log:
         log.write("/events", 1.0, payloads()["/events"])
         raise KeyError("the flight's own")
+
+
+def test_a_log_that_cannot_grow_is_reported_not_raised_over_the_flight(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # RLIMIT_FSIZE makes a write past 64 KiB fail with EFBIG (CPython ignores
+    # SIGXFSZ), as a full disk fails one with ENOSPC: mid-flight, after the header.
+    event = payloads()["/events"]
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, hard))
+    try:
+        with FlightLog(tmp_path / "flight.mcap") as log:
+            for k in range(5000):
+                log.write("/events", 1.0 + 0.01 * k, event)
+        direct = FlightLog(tmp_path / "direct.mcap").open()
+        for k in range(5000):
+            direct.write("/events", 1.0 + 0.01 * k, event)
+        with pytest.raises(OSError, match="File too large"):
+            direct.close()  # close() itself still raises the writer's error
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert "File too large" in caplog.text
+    assert "lost" in caplog.text  # the context manager reported it, did not raise
