@@ -18,15 +18,19 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Coroutine, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from importlib.metadata import entry_points
 from pathlib import Path
+from typing import Any, TypeVar
 
 from companion.errors import CompanionError
 from companion.exit_codes import EXIT_ABORTED
 from companion.link import LinkConfig, VehicleLink, configure_logging
 from companion.perception import cli as perception_cli
 from companion.report import add_report_parser
+
+T = TypeVar("T")
 
 log = logging.getLogger("companion")
 
@@ -100,9 +104,30 @@ async def _run_mission(args: argparse.Namespace) -> int:
     return 0 if result.mission_state == "done" else EXIT_ABORTED
 
 
+class _UnjoinedExecutor(ThreadPoolExecutor):
+    """The event loop's default executor, whose shutdown does not wait for its workers.
+
+    asyncio.run() ends by waiting for every ``to_thread`` call still running, with no
+    time limit (Python 3.11): a MAVSDK call that never returns (``set_rate_position``
+    at 50 % packet loss) kept a finished run from ever exiting. Such a worker is left
+    to :func:`exit_with`, which reports it and exits with the run's code.
+    """
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        super().shutdown(wait=False, cancel_futures=True)
+
+
+def run_to_end(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)``, except that a worker thread stuck in a call does not
+    keep it from returning (:class:`_UnjoinedExecutor`)."""
+    with asyncio.Runner() as runner:
+        runner.get_loop().set_default_executor(_UnjoinedExecutor())
+        return runner.run(main)
+
+
 def _run_command(args: argparse.Namespace) -> int:
     try:
-        code = asyncio.run(_run_mission(args))
+        code = run_to_end(_run_mission(args))
     except CompanionError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         code = 1

@@ -51,6 +51,11 @@ def safe_end(obs: Observation) -> bool:
     )
 
 
+def end_mode(obs: Observation) -> str | None:
+    end = obs.end()
+    return None if end is None else end.mode
+
+
 def done_or_aborted_safely(obs: Observation) -> bool:
     return (done(obs) or aborted(obs)) and safe_end(obs)
 
@@ -204,12 +209,7 @@ ROWS: tuple[Scenario, ...] = (
         "the transit, as a pilot taking over",
         "the companion sees the vehicle out of offboard for 2 s and releases it: no hold, "
         "no command, exit 4; the vehicle stays in POSCTL where the pilot put it",
-        lambda o: (
-            aborted(o)
-            and o.log_has("autopilot took over")
-            and o.end() is not None
-            and o.end().mode == "POSCTL"
-        ),  # type: ignore[union-attr]
+        lambda o: aborted(o) and o.log_has("autopilot took over") and end_mode(o) == "POSCTL",
         trigger=in_transit(),
         action=pilot_mode(3),  # PX4 main mode 3: POSCTL
         measure=stop_figures,

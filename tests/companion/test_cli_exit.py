@@ -197,3 +197,31 @@ def test_a_thread_left_inside_opencv_cannot_turn_the_exit_into_a_signal(tmp_path
     assert "FATAL" not in done.stderr
     assert done.stdout == "result line\n"  # flushed before the exit
     assert "still running after the run: 'leaky-reader' (daemon)" in done.stderr
+
+
+# A worker thread stuck in a call that never returns (as a MAVSDK set_rate_* call did
+# at 50 % packet loss): asyncio.run() would wait for it for ever at its end.
+STUCK_SCRIPT = """
+import asyncio, sys, threading
+from companion.cli import exit_with, run_to_end
+
+async def main() -> int:
+    never = threading.Event()
+    try:
+        await asyncio.wait_for(asyncio.to_thread(never.wait), 0.5)
+    except TimeoutError:
+        pass
+    print("result line", flush=True)
+    return 4
+
+sys.exit(exit_with(run_to_end(main()), grace_s=0.5))
+"""
+
+
+def test_a_worker_stuck_in_a_call_cannot_keep_the_run_from_exiting() -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", STUCK_SCRIPT], capture_output=True, text=True, timeout=30
+    )
+    assert done.returncode == 4, f"returncode {done.returncode}\n{done.stderr[-2000:]}"
+    assert done.stdout == "result line\n"
+    assert "still running after the run" in done.stderr  # reported, then exited
