@@ -2,10 +2,11 @@
 ``companion faults run`` (the mock, the relays, the companion as a process), each
 judged by its own expected outcome; and the page's shape.
 
-The subset (rows with ``ci=True``): SIGTERM in the transit (the failsafe path and its
-exit code), a 10 s link cut in the transit (the link-loss path), arming refused (a
-command the autopilot denies). About 80 s of flights; the whole matrix, with the
-ArduCopter rows, is ``companion faults run --out docs/faults.md``.
+The subset (rows with ``ci=True``): a pilot switching the vehicle out of offboard in
+the transit (the companion must let go: the bug the matrix found), arming refused (a
+command the autopilot denies), SIGTERM in the transit (the failsafe path and its exit
+code). About 75 s of flights; the whole matrix, with the ArduCopter rows, is
+``companion faults run --out docs/faults.md``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ def test_the_matrix_has_the_rows_the_issue_asks_for() -> None:
         "cut-2s-transit",
         "cut-10s-transit",
         "heartbeat-loss-transit",
+        "pilot-takeover-transit",
         "arm-refused",
         "sigkill-transit",
         "sigterm-transit",
