@@ -132,6 +132,12 @@ def render(verdicts: Sequence[Verdict], command: str, pending: Sequence[Scenario
         "the companion and the autopilot hold real-time deadlines; a load well above the "
         f"{os.cpu_count()} cores starves them).",
         "",
+        "A mock row run under a load far above the cores can fail for the mock's sake: "
+        "a starved mock process reads the setpoints queued in its socket late and calls "
+        "an offboard loss that an autopilot on its own CPU would not; since the companion "
+        "lets go of a vehicle the autopilot took out of offboard, such a row ends aborted "
+        "in POSCTL. The companion's own log says which it was ('autopilot took over').",
+        "",
         "Exit codes: 0 done, 4 aborted by a failsafe, 2 refused, 1 other errors; a "
         "negative code is the signal that ended the process (-9 SIGKILL, sent by the row). "
         "Where a row restarts the companion, the codes of both runs are given.",
