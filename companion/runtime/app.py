@@ -329,6 +329,7 @@ class Application(Flight):
         fs = self.config.failsafe
         fence = self.mission.geofence
         not_offboard_since: float | None = None
+        camera_gap, camera_back_s = False, None
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
@@ -370,8 +371,15 @@ class Application(Flight):
                     "camera stale", f"no camera frame for {fs.camera_end_after_s:.0f} s"
                 )
             # Frames coming but none processed: the perception worker is stuck (a dead
-            # camera is the camera's failsafe, above).
-            perception_age = now - (self.last_perception_s or self.runner.transit_since_s or now)
+            # camera is the camera's failsafe, above). Counted from the camera's return
+            # after a gap: else the first frame after a restarted stream found the age
+            # of the gap itself and held at once (the fault matrix's camera restart).
+            if camera_age > fs.camera_zero_after_s:
+                camera_gap = True
+            elif camera_gap:
+                camera_gap, camera_back_s = False, now
+            since_s = self.last_perception_s or self.runner.transit_since_s or now
+            perception_age = now - max(since_s, camera_back_s or since_s)
             if camera_age < fs.camera_zero_after_s and perception_age > fs.hold_after_s:
                 self.runner.request_hold(
                     "perception stalled", f"no frame processed for {perception_age:.1f} s"

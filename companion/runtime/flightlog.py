@@ -288,7 +288,11 @@ class FlightLog:
             log.error("flight log %s: finishing failed: %s", self.path, exc)
             self._error = exc
         finally:
-            stream.close()
+            try:
+                stream.close()  # flushes its buffer: fails too on a full disk
+            except OSError as exc:
+                log.error("flight log %s: closing failed: %s", self.path, exc)
+                self._error = self._error or exc
 
 
 @dataclass(frozen=True)

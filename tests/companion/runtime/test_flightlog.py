@@ -412,11 +412,13 @@ def test_a_failing_log_does_not_hide_the_flights_exception(
 
 
 def test_a_log_that_cannot_grow_is_reported_not_raised_over_the_flight(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # RLIMIT_FSIZE makes a write past 64 KiB fail with EFBIG (CPython ignores
     # SIGXFSZ), as a full disk fails one with ENOSPC: mid-flight, after the header.
     event = payloads()["/events"]
+    escaped: list[threading.ExceptHookArgs] = []
+    monkeypatch.setattr(threading, "excepthook", escaped.append)
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, hard))
     try:
@@ -432,3 +434,5 @@ def test_a_log_that_cannot_grow_is_reported_not_raised_over_the_flight(
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
     assert "File too large" in caplog.text
     assert "lost" in caplog.text  # the context manager reported it, did not raise
+    # Nothing escaped the writer thread (closing its stream fails too on a full disk).
+    assert [str(e.exc_value) for e in escaped] == []
