@@ -392,6 +392,8 @@ class Application(Flight):
         which ranks them (:class:`~companion.runtime.mission_runner.Interrupt`)."""
         fs = self.config.failsafe
         fence = self.mission.geofence
+        not_offboard_since: float | None = None
+        camera_gap, camera_back_s = False, None
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
@@ -412,7 +414,19 @@ class Application(Flight):
                         "geofence", "outside the geofence" if outside else "above the ceiling"
                     )
             if phase is not Phase.TRANSIT:
+                not_offboard_since = None
                 continue
+            # The autopilot's failsafe (offboard loss) or a pilot took the vehicle out
+            # of offboard: the mission cannot go on, and must not take it back.
+            mode = self.flight_mode
+            if mode in ("OFFBOARD", "UNKNOWN"):
+                not_offboard_since = None
+            elif not_offboard_since is None:
+                not_offboard_since = now
+            elif now - not_offboard_since > fs.hold_after_s:
+                self.runner.request_release(
+                    "autopilot took over", f"flight mode {mode} for {fs.hold_after_s:.0f} s"
+                )
             camera_age = (
                 math.inf if self.last_frame_local_s is None else now - self.last_frame_local_s
             )
@@ -421,8 +435,15 @@ class Application(Flight):
                     "camera stale", f"no camera frame for {fs.camera_end_after_s:.0f} s"
                 )
             # Frames coming but none processed: the perception worker is stuck (a dead
-            # camera is the camera's failsafe, above).
-            perception_age = now - (self.last_perception_s or self.runner.transit_since_s or now)
+            # camera is the camera's failsafe, above). Counted from the camera's return
+            # after a gap: else the first frame after a restarted stream found the age
+            # of the gap itself and held at once (the fault matrix's camera restart).
+            if camera_age > fs.camera_zero_after_s:
+                camera_gap = True
+            elif camera_gap:
+                camera_gap, camera_back_s = False, now
+            since_s = self.last_perception_s or self.runner.transit_since_s or now
+            perception_age = now - max(since_s, camera_back_s or since_s)
             if camera_age < fs.camera_zero_after_s and perception_age > fs.hold_after_s:
                 self.runner.request_hold(
                     "perception stalled", f"no frame processed for {perception_age:.1f} s"

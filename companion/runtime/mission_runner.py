@@ -31,6 +31,10 @@ from companion.runtime.config import START_BATTERY_MARGIN_PCT, FailsafeConfig
 from companion.runtime.mission_types import Interrupt, MissionHost, Phase
 from mission.model import Mission
 
+# How long the armed flag is read before a mission starts on the ground: more than
+# a heartbeat period (1 s), so that a vehicle already armed cannot read as disarmed.
+ARMED_CHECK_S = 2.0
+
 log = logging.getLogger(__name__)
 
 
@@ -123,6 +127,11 @@ class MissionRunner:
     def landing(self) -> bool:
         """A landing or a return to launch is under way (nothing may turn it into a hover)."""
         return self._landing()
+
+    def request_release(self, kind: str, reason: str) -> None:
+        """The vehicle left offboard by someone else's hand: end the mission, command
+        nothing more (no hold: it would override the autopilot's or the pilot's mode)."""
+        self._request(Interrupt("release", kind, reason))
 
     def request_abort(self, reason: str) -> None:
         self._request(Interrupt("abort", "abort", reason))
@@ -288,9 +297,18 @@ class MissionRunner:
             return await autopilot.healthy()
 
         await self._until("health OK", healthy, 90.0, 0.25)
-        if await autopilot.armed():
-            # A restarted companion must never take over a flight in progress.
-            raise CompanionError("the vehicle is already armed: not taking over a flight")
+        # A restarted companion must never take over a flight in progress. MAVSDK's
+        # armed flag reads False until a HEARTBEAT has reached its telemetry plugin,
+        # which may be up to a heartbeat period (1 s) after the health checks pass:
+        # a restart 3 s after a crash took a PX4 vehicle in the air back into
+        # OFFBOARD and flew the mission again (the fault matrix's crash-restart row).
+        deadline_s = time.monotonic() + ARMED_CHECK_S
+        while True:
+            if await autopilot.armed():
+                raise CompanionError("the vehicle is already armed: not taking over a flight")
+            if time.monotonic() >= deadline_s:
+                break
+            await asyncio.sleep(0.25)
 
         async def seeing() -> bool:
             return host.frames_seen > 0
@@ -381,6 +399,8 @@ class MissionRunner:
                 await self._end_action(interrupt.end_action or self.mission.end_action, wait=False)
             except Exception as exc:
                 self.host.event("error", "critical", f"end action failed: {exc!r}")
+        elif action == "release":
+            self.host.autopilot.release(reason)
         elif action == "rtl":  # a return, or the low-battery action (land)
             await self._return_or_land(interrupt.end_action or "rtl", reason)
 
