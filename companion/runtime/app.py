@@ -29,23 +29,17 @@ import logging
 import math
 import time
 
-from companion.core.geodesy import geodetic_to_ned
-from companion.core.sitemap import load_world
-from companion.errors import CompanionError, ConfigError, LinkError
+from companion.errors import CompanionError, LinkError
 from companion.frame_source import open_frame_source
 from companion.mapping.fusion import CostMap, empty_costmap
 from companion.mapping.inflation import to_planning_map
 from companion.mapping.pipeline import PerceptionConfig, PerceptionState
-from companion.mapping.site_map import load_site_map, site_map_of
-from companion.mapping.site_prior import add_prior, frame_offset_ne_m, own_evidence, placed_heights
-from companion.mapping.static import heights_at_cells
 from companion.planning.planner import PlannerState
-from companion.runtime import log_payloads, steps
+from companion.runtime import log_payloads, site_maps, steps
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.flight import Flight, MapSnapshot, TimedFrame
-from companion.runtime.map_store import keep_maps, prior_path
 from companion.runtime.mission_runner import Phase
-from companion.runtime.mission_setup import planner_config, seed_with_world, with_height_obstacles
+from companion.runtime.mission_setup import planner_config
 from companion.runtime.run_types import RunResult
 from companion.runtime.steps import Command, SetpointInputs
 from companion.runtime.timebase import PoseEstimate
@@ -208,73 +202,27 @@ class Application(Flight):
         return self.origin
 
     async def _site_prior(self, cmap: CostMap) -> CostMap:
-        """``cmap`` with what is known before take-off, placed by home: the site map
-        (``options.world``: its true labels, its heights) and the saved map
-        (``--site-map``, else the site's; :func:`map_store.prior_path`) as evidence, and
-        the structures within the margin of the altitude as obstacles."""
-        world_dir = self.options.world
-        saved_path = prior_path(self.mission, self.options.site_map, self.options.maps_dir)
-        if world_dir is None and saved_path is None:
-            return cmap
-        lat, lon = await self._home()
-        if world_dir is not None:
-            world = await asyncio.to_thread(load_world, world_dir)
-            north, east, _ = geodetic_to_ned(
-                lat, lon, 0.0, world.origin_lat_deg, world.origin_lon_deg, 0.0
-            )
-            self.event(
-                "map", "info", f"site map {world.name}: home at world ({north:.1f}, {east:.1f}) m"
-            )
-            cmap = seed_with_world(cmap, world, (north, east), self.profile)
-            self.heights = heights_at_cells(world, cmap.grid, (north, east))
-        if saved_path is not None:
-            try:
-                saved = await asyncio.to_thread(load_site_map, saved_path)
-            except ConfigError as exc:
-                if self.options.site_map is not None:
-                    raise  # the operator's own file (checked before connecting, too)
-                self.event("map", "warning", f"site map {saved_path} not used: {exc}")
-                return with_height_obstacles(
-                    cmap, self.heights, self.mission.altitude_m, self.cm_config
-                )
-            offset = frame_offset_ne_m(saved.header.origin, (lat, lon))
-            cmap = add_prior(cmap, saved, offset)
-            if self.heights is None:
-                self.heights = placed_heights(saved, cmap.grid, offset)
-            self.event(
-                "map",
-                "info",
-                f"saved map {saved_path.name} ({saved.header.flights} flight(s)) as the prior, "
-                f"home at ({offset[0]:.1f}, {offset[1]:.1f}) m in its frame",
-            )
-        return with_height_obstacles(cmap, self.heights, self.mission.altitude_m, self.cm_config)
+        """What is known before take-off (:func:`site_maps.site_prior`)."""
+        return await site_maps.site_prior(self, cmap, await self._home_if_needed())
+
+    async def _home_if_needed(self) -> tuple[float, float] | None:
+        """Home, when a site map or a saved map is to be placed by it (None: neither)."""
+        if self.options.world is None and site_maps.saved_prior_path(self) is None:
+            return None
+        return await self._home()
 
     async def _keep_maps(self) -> None:
-        """What the camera added, next to the log and into the site's map
-        (:func:`map_store.keep_maps`); a failure is an event, never the flight's."""
-        o = self.options
-        if self.first_keyframe_s is None or self.cmap is None or self.start_cmap is None:
-            return  # nothing seen, nothing to keep
-        if o.log_path is None and o.maps_dir is None:
+        """What the camera added, next to the log and into the site's map; a failure is an
+        event, never the flight's (:func:`site_maps.keep_flight_map`)."""
+        if not site_maps.has_map_to_keep(self):
             return
+        origin: tuple[float, float] | None
         try:
             async with asyncio.timeout(5.0):
-                origin: tuple[float, float] | None = await self._home()
+                origin = await self._home()
         except (TimeoutError, CompanionError):
             origin = None  # placed as if in the next flight's frame
-        own = own_evidence(
-            self.cmap, self.start_cmap, self.first_keyframe_s, self.cm_config.half_life_s
-        )
-        flight = site_map_of(own, self.mission.site, "companion run", origin, self.heights)
-        try:
-            kept = await asyncio.to_thread(keep_maps, flight, self.mission, o.log_path, o.maps_dir)
-        except (OSError, ConfigError) as exc:
-            self.event("map", "warning", f"the flight's map was not kept: {exc}")
-            return
-        if kept.unreadable_site is not None:
-            self.event("map", "warning", f"site map replaced, unreadable: {kept.unreadable_site}")
-        where = [str(p) for p in (kept.final, kept.site) if p is not None]
-        self.event("map", "info", f"flight map kept: {', '.join(where)}")
+        await site_maps.keep_flight_map(self, origin)
 
     async def _planner(self) -> None:
         loop = asyncio.get_running_loop()
