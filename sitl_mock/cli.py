@@ -21,6 +21,9 @@ from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Flavour
 from sitl_mock.vehicle import MockVehicle, VehicleConfig
 
+_DEFAULT_PITCH_DEG = math.degrees(CameraModel().mount_pitch_rad)
+"""The default camera's mount tilt, degrees: every sub-command's ``--camera-pitch-deg``."""
+
 log = logging.getLogger("sitl_mock")
 
 
@@ -134,7 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     scene.add_argument("--camera-rate-hz", type=float, default=15.0)
     scene.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     scene.add_argument("--camera-hfov-deg", type=float, default=70.0)
-    scene.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    scene.add_argument(
+        "--camera-pitch-deg", type=float, default=_DEFAULT_PITCH_DEG, help="mount tilt from nadir"
+    )
     scene.add_argument("--no-drift", action="store_true", help="publish the truth (zero drift)")
     scene.add_argument("--drift-seed", type=int, default=0)
     faults = run.add_argument_group("fault injection")
@@ -200,7 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     camera.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     camera.add_argument("--camera-hfov-deg", type=float, default=70.0)
-    camera.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    camera.add_argument(
+        "--camera-pitch-deg", type=float, default=_DEFAULT_PITCH_DEG, help="mount tilt from nadir"
+    )
     camera.add_argument("--stream-hz", type=float, default=25.0, help="pose rate asked for")
     camera.add_argument("--seed", type=int, default=0)
 
@@ -211,6 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--seed", type=int, default=0)
     dataset.add_argument("--camera-size", type=_size, default=(768, 512), metavar="WIDTHxHEIGHT")
     dataset.add_argument("--camera-hfov-deg", type=float, default=70.0)
+    dataset.add_argument(
+        "--camera-pitch-deg",
+        type=float,
+        default=_DEFAULT_PITCH_DEG,
+        help="mount tilt from nadir, degrees (recorded in dataset.json)",
+    )
     dataset.add_argument("--altitude-m", type=_pair, default=(20.0, 40.0), metavar="MIN,MAX")
     dataset.add_argument("--max-tilt-deg", type=float, default=8.0)
 
@@ -371,11 +384,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sitl_mock.dataset import DatasetConfig, write_dataset
 
         try:
-            width, height = args.camera_size
             cfg = DatasetConfig(
                 frames=args.frames,
                 seed=args.seed,
-                camera=CameraModel(width, height, math.radians(args.camera_hfov_deg)),
+                camera=_camera_model(args),
                 altitude_m=args.altitude_m,
                 max_tilt_rad=math.radians(args.max_tilt_deg),
             )

@@ -2,24 +2,36 @@
 
 Layout (what :mod:`companion.perception.data` reads as "sim"):
 ``images/NNNN.jpg`` (camera effects on), ``labels/NNNN.png`` (one uint8 class
-index per pixel, clean geometry) and ``poses.csv`` (world-frame pose of each).
+index per pixel, clean geometry), ``poses.csv`` (world-frame pose of each) and
+``dataset.json`` (:func:`dataset_metadata`: the world, the camera with its
+mount tilt, the pose ranges, the seed; the trainer copies the camera into the
+weights' metadata).
 Poses: altitude uniform in ``altitude_m``, any yaw, roll and pitch uniform
-within ``max_tilt_rad``, positions such that the view stays inside the world.
+within ``max_tilt_rad``, positions such that the whole view (with the camera's
+mount tilt it reaches ahead of the vehicle) stays inside the world.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
-from companion.core.camera_model import CameraModel, Pose
+from companion.core.camera_model import CameraModel, Pose, ground_intersections
 from companion.core.sitemap import load_world
 from sitl_mock.render import CameraEffects, render
+
+METADATA_FILE = "dataset.json"
+"""The dataset's metadata, beside ``poses.csv``."""
+
+_EDGE_MARGIN_M = 1.0
+"""Clearance between the view's ground footprint and the world's edge, metres."""
 
 
 @dataclass(frozen=True)
@@ -42,27 +54,75 @@ class DatasetConfig:
             raise ValueError("DatasetConfig.max_tilt_rad: must be in [0, 30) degrees")
 
 
+def footprint_bounds_m(
+    pose: Pose, camera: CameraModel
+) -> tuple[float, float, float, float] | None:
+    """(min north, max north, min east, max east) of the view's ground footprint,
+    metres in the pose's frame; None where a corner of the image looks at or above
+    the horizon (the footprint is unbounded)."""
+    u = np.array([-0.5, camera.width_px - 0.5, camera.width_px - 0.5, -0.5])
+    v = np.array([-0.5, -0.5, camera.height_px - 0.5, camera.height_px - 0.5])
+    ne, valid = ground_intersections(u, v, pose, camera, max_range_m=math.inf)
+    if not valid.all():
+        return None
+    return (
+        float(ne[:, 0].min()),
+        float(ne[:, 0].max()),
+        float(ne[:, 1].min()),
+        float(ne[:, 1].max()),
+    )
+
+
+_POSE_TRIES = 50
+"""Attitudes drawn for one pose before giving up: a tilted view's footprint is long and
+wide, and in a small world only some headings fit."""
+
+
 def random_pose(
     rng: np.random.Generator, size_n_m: float, size_e_m: float, config: DatasetConfig
 ) -> Pose:
-    """A pose whose footprint (about altitude x tan(hfov/2) around it) stays inside the world."""
+    """A pose whose whole ground footprint stays inside the world (``size_*_m``, metres).
+
+    Draws the altitude, then attitudes (yaw, roll, pitch) until the view fits, then
+    the position. Raises ValueError where none of :data:`_POSE_TRIES` attitudes fits.
+    """
     altitude = float(rng.uniform(*config.altitude_m))
-    margin = altitude * math.tan(config.camera.hfov_rad / 2) * 1.1 + altitude * math.tan(
-        config.max_tilt_rad
-    )
-    if 2 * margin >= min(size_n_m, size_e_m):
-        raise ValueError(
-            f"world too small for {altitude:.0f} m views ({size_n_m:.0f} x {size_e_m:.0f} m)"
-        )
     tilt = config.max_tilt_rad
-    return Pose(
-        float(rng.uniform(margin, size_n_m - margin)),
-        float(rng.uniform(margin, size_e_m - margin)),
-        -altitude,
-        float(rng.uniform(-tilt, tilt)),
-        float(rng.uniform(-tilt, tilt)),
-        float(rng.uniform(-math.pi, math.pi)),
+    for _ in range(_POSE_TRIES):
+        roll, pitch = float(rng.uniform(-tilt, tilt)), float(rng.uniform(-tilt, tilt))
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        bounds = footprint_bounds_m(Pose(0.0, 0.0, -altitude, roll, pitch, yaw), config.camera)
+        if bounds is None:
+            continue
+        lo_n, hi_n = _EDGE_MARGIN_M - bounds[0], size_n_m - _EDGE_MARGIN_M - bounds[1]
+        lo_e, hi_e = _EDGE_MARGIN_M - bounds[2], size_e_m - _EDGE_MARGIN_M - bounds[3]
+        if lo_n <= hi_n and lo_e <= hi_e:
+            north, east = float(rng.uniform(lo_n, hi_n)), float(rng.uniform(lo_e, hi_e))
+            return Pose(north, east, -altitude, roll, pitch, yaw)
+    raise ValueError(
+        f"world too small for {altitude:.0f} m views at a "
+        f"{math.degrees(config.camera.mount_pitch_rad):.0f} deg mount tilt "
+        f"({size_n_m:.0f} x {size_e_m:.0f} m)"
     )
+
+
+def dataset_metadata(world_dir: Path, config: DatasetConfig) -> dict[str, Any]:
+    """What ``dataset.json`` records: the world, the camera, the pose ranges, the seed."""
+    cam = config.camera
+    return {
+        "world": world_dir.name,
+        "frames": config.frames,
+        "seed": config.seed,
+        "camera": {
+            "width_px": cam.width_px,
+            "height_px": cam.height_px,
+            "hfov_deg": round(math.degrees(cam.hfov_rad), 6),
+            "mount_pitch_deg": round(math.degrees(cam.mount_pitch_rad), 6),
+        },
+        "altitude_m": list(config.altitude_m),
+        "max_tilt_deg": round(math.degrees(config.max_tilt_rad), 6),
+        "max_speed_m_s": config.max_speed_m_s,
+    }
 
 
 def write_dataset(world_dir: Path, out: Path, config: DatasetConfig) -> int:
@@ -71,6 +131,9 @@ def write_dataset(world_dir: Path, out: Path, config: DatasetConfig) -> int:
     rng = np.random.default_rng(config.seed)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(parents=True, exist_ok=True)
+    (out / METADATA_FILE).write_text(
+        json.dumps(dataset_metadata(world_dir, config), indent=2) + "\n"
+    )
     digits = max(3, len(str(config.frames - 1)))
     with (out / "poses.csv").open("w", newline="") as f:
         writer = csv.writer(f)

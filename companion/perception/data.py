@@ -15,10 +15,12 @@ decoding the 1500x1000 SDD images is most of an epoch's time on two cores.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -65,6 +67,25 @@ def layout_of(root: Path) -> str:
     raise ConfigError(
         "data", f"{root}: expected {SDD_IMAGES}/ (SDD) or images/ and labels/ (sitl-mock dataset)"
     )
+
+
+SIM_METADATA = "dataset.json"
+"""What ``sitl-mock dataset`` records beside its frames (world, camera and its tilt, poses)."""
+
+
+def sim_metadata(root: Path) -> dict[str, Any] | None:
+    """The ``dataset.json`` of a ``sitl-mock dataset`` folder; None where it has none
+    (SDD, or data rendered before the file was written)."""
+    path = root / SIM_METADATA
+    if not path.exists():
+        return None
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError("data", f"{path}: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise ConfigError("data", f"{path}: expected an object")
+    return raw
 
 
 def list_ids(root: Path) -> tuple[str, ...]:

@@ -120,6 +120,21 @@ def load_data(config: TrainConfig) -> tuple[pdata.Split, pdata.Split]:
     return pdata.concat(train_parts), pdata.concat(val_parts)
 
 
+def camera_of_data(config: TrainConfig) -> tuple[dict[str, Any], float | None]:
+    """Each simulated folder's camera (from its ``dataset.json``; None where it has
+    none) and the one mount tilt, degrees, they share (None: SDD data, a folder
+    without metadata, or folders at different tilts)."""
+    cameras: dict[str, Any] = {}
+    for root in config.sim:
+        meta = pdata.sim_metadata(root)
+        cameras[root.name] = None if meta is None else meta.get("camera")
+    tilts = {
+        None if cam is None else cam.get("mount_pitch_deg") for cam in cameras.values()
+    }
+    tilt = tilts.pop() if len(tilts) == 1 and config.sdd is None else None
+    return cameras, None if tilt is None else float(tilt)
+
+
 def evaluate_split(model: torch.nn.Module, split: pdata.Split, batch_size: int = 4) -> np.ndarray:
     """Confusion matrix of ``model`` on a split, at the split's own size."""
     model.eval()
@@ -286,10 +301,13 @@ def train(
         if config.sdd and config.train_ids and config.val_ids
         else "simulated: every tenth frame held out for validation"
     )
+    cameras, tilt = camera_of_data(config)
     meta = {
         "arch": config.arch,
         "data": data,
         "split": split,
+        "camera_mount_pitch_deg": tilt,
+        "data_cameras": cameras,
         "command": command,
         "val_per_class_iou": per_class,
         "val_group_iou": group_iou,
