@@ -37,9 +37,7 @@ def _floats(text: str) -> list[float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tilts", type=_floats, default=[0, 15, 30, 40, 45, 50])
-    parser.add_argument(
-        "--altitudes", type=_floats, default=[MISSION_ALTITUDE_M, EVAL_ALTITUDE_M]
-    )
+    parser.add_argument("--altitudes", type=_floats, default=[MISSION_ALTITUDE_M, EVAL_ALTITUDE_M])
     parser.add_argument("--frames", type=int, default=12, help="renders per world and row")
     parser.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "canh-sim.onnx")
     parser.add_argument("--no-masks", action="store_true", help="geometry only")

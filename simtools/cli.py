@@ -241,6 +241,11 @@ def _add_eval_commands(group: Any) -> None:
         help="site: the world's TRUE labels seeded into the map; none: keyframes only",
     )
     flights.add_argument("--max-time-s", type=float, default=300.0)
+    flights.add_argument(
+        "--no-online-reference",
+        action="store_true",
+        help="skip the online reference (oracle, gate always, prior none) beside the planners",
+    )
     flights.add_argument("--out", type=Path, required=True)
     flights.set_defaults(handler=_eval_flights)
 
@@ -267,6 +272,7 @@ def _eval_flights(args: argparse.Namespace) -> int:
         gate=GatePolicy(args.gate, args.every_k, args.moved_share),
         prior=args.prior,
         max_time_s=args.max_time_s,
+        online_reference=not args.no_online_reference,
     )
     rows = run_flights(options, args.out)
     reached = sum(r.result.reached for r in rows)

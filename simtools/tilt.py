@@ -125,7 +125,7 @@ def mask_quality(
         for k in range(frames_per_world):
             pose = random_pose(rng, world.size_north_m, world.size_east_m, config)
             frame = render(world, pose, camera, effects, (0.0, 0.0), seed, k)
-            pred = segment(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+            pred = segment(np.asarray(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), np.uint8))
             a = confusion(frame.labels, pred)
             f = confusion(frame.labels[:far_rows], pred[:far_rows])
             cm_all = a if cm_all is None else cm_all + a

@@ -13,16 +13,13 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.core.camera_model import CameraModel
+from companion.core.camera_model import DEFAULT_MOUNT_PITCH_DEG, CameraModel
 from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.faults import FaultPlan, TimeWindow
 from sitl_mock.follow import FollowConfig, serve_camera
 from sitl_mock.links import LinkSpec
 from sitl_mock.modes import Flavour
 from sitl_mock.vehicle import MockVehicle, VehicleConfig
-
-_DEFAULT_PITCH_DEG = math.degrees(CameraModel().mount_pitch_rad)
-"""The default camera's mount tilt, degrees: every sub-command's ``--camera-pitch-deg``."""
 
 log = logging.getLogger("sitl_mock")
 
@@ -138,7 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     scene.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     scene.add_argument("--camera-hfov-deg", type=float, default=70.0)
     scene.add_argument(
-        "--camera-pitch-deg", type=float, default=_DEFAULT_PITCH_DEG, help="mount tilt from nadir"
+        "--camera-pitch-deg",
+        type=float,
+        default=DEFAULT_MOUNT_PITCH_DEG,
+        help="mount tilt from nadir",
     )
     scene.add_argument("--no-drift", action="store_true", help="publish the truth (zero drift)")
     scene.add_argument("--drift-seed", type=int, default=0)
@@ -206,7 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     camera.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     camera.add_argument("--camera-hfov-deg", type=float, default=70.0)
     camera.add_argument(
-        "--camera-pitch-deg", type=float, default=_DEFAULT_PITCH_DEG, help="mount tilt from nadir"
+        "--camera-pitch-deg",
+        type=float,
+        default=DEFAULT_MOUNT_PITCH_DEG,
+        help="mount tilt from nadir",
     )
     camera.add_argument("--stream-hz", type=float, default=25.0, help="pose rate asked for")
     camera.add_argument("--seed", type=int, default=0)
@@ -221,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument(
         "--camera-pitch-deg",
         type=float,
-        default=_DEFAULT_PITCH_DEG,
+        default=DEFAULT_MOUNT_PITCH_DEG,
         help="mount tilt from nadir, degrees (recorded in dataset.json)",
     )
     dataset.add_argument("--altitude-m", type=_pair, default=(20.0, 40.0), metavar="MIN,MAX")

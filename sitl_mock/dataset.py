@@ -54,9 +54,7 @@ class DatasetConfig:
             raise ValueError("DatasetConfig.max_tilt_rad: must be in [0, 30) degrees")
 
 
-def footprint_bounds_m(
-    pose: Pose, camera: CameraModel
-) -> tuple[float, float, float, float] | None:
+def footprint_bounds_m(pose: Pose, camera: CameraModel) -> tuple[float, float, float, float] | None:
     """(min north, max north, min east, max east) of the view's ground footprint,
     metres in the pose's frame; None where a corner of the image looks at or above
     the horizon (the footprint is unbounded)."""

@@ -35,7 +35,7 @@ camera:                       # intrinsics and mount of the camera
   width_px: 640
   height_px: 480
   hfov_deg: 70.0
-  mount_pitch_deg: 0.0        # forward tilt from nadir (0 = straight down)
+  mount_pitch_deg: 40.0       # forward tilt from nadir (0 = straight down; README "Camera tilt")
 
 mqtt:                         # missions and telemetry over MQTT (README "Missions over MQTT")
   broker_url: null            # mqtt://HOST:PORT or mqtts://HOST:PORT (TLS); null: no MQTT

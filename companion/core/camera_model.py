@@ -1,4 +1,4 @@
-"""Pinhole camera geometry for a camera on a multicopter, looking down.
+"""Pinhole camera geometry for a camera on a multicopter, looking down and ahead.
 
 Frames:
   * map frame: metres north (x), east (y), and *down* (z), ground at z = 0 —
@@ -24,6 +24,14 @@ from companion.errors import ConfigError
 
 Array = npt.NDArray[np.float64]
 
+DEFAULT_MOUNT_PITCH_DEG = 40.0
+"""The default camera's forward tilt from nadir, degrees: chosen by measurement
+(``bench/bench_tilt.py``; the README's "Camera tilt" section): about 49 m of ground
+ahead at 20 m (61 m at 25 m) against about 10.5 m looking straight down, while a
+1 degree pitch error moves the far edge 2.5 m (3.2 m at 25 m) and the segmentation's
+unreliable-group IoU in the far third of the image stays above 0.9; at 45-50 degrees
+the far edge's error doubles to quadruples."""
+
 
 @dataclass(frozen=True)
 class CameraModel:
@@ -32,13 +40,14 @@ class CameraModel:
     Attributes:
         width_px, height_px: image size.
         hfov_rad: horizontal field of view; fx = fy (square pixels).
-        mount_pitch_rad: forward tilt of the optical axis from nadir (0 = straight down).
+        mount_pitch_rad: forward tilt of the optical axis from nadir (0 = straight down;
+            default :data:`DEFAULT_MOUNT_PITCH_DEG`).
     """
 
     width_px: int = 640
     height_px: int = 480
     hfov_rad: float = math.radians(70.0)
-    mount_pitch_rad: float = 0.0
+    mount_pitch_rad: float = math.radians(DEFAULT_MOUNT_PITCH_DEG)
 
     def __post_init__(self) -> None:
         if self.width_px < 8 or self.height_px < 8:

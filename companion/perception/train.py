@@ -128,9 +128,7 @@ def camera_of_data(config: TrainConfig) -> tuple[dict[str, Any], float | None]:
     for root in config.sim:
         meta = pdata.sim_metadata(root)
         cameras[root.name] = None if meta is None else meta.get("camera")
-    tilts = {
-        None if cam is None else cam.get("mount_pitch_deg") for cam in cameras.values()
-    }
+    tilts = {None if cam is None else cam.get("mount_pitch_deg") for cam in cameras.values()}
     tilt = tilts.pop() if len(tilts) == 1 and config.sdd is None else None
     return cameras, None if tilt is None else float(tilt)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from companion.core.choices import PLANNER_KINDS
 from companion.runtime.config import WEIGHTS_DIR
+from simtools.evaluation import online
 from simtools.evaluation.lockstep import REACHED_TRUE_MARGIN_M, FlightSetup, GatePolicy, Models
 from simtools.evaluation.metrics import pareto_front
 from simtools.evaluation.suite import (
@@ -40,7 +41,9 @@ from simtools.evaluation.suite import (
 @dataclass(frozen=True)
 class FlightsOptions:
     """``eval flights``: worlds by name or folder, ``random`` random worlds of
-    ``random_size_m`` metres, planners, seeds 0..``seeds``-1 (drift and camera noise)."""
+    ``random_size_m`` metres, planners, seeds 0..``seeds``-1 (drift and camera noise);
+    ``online_reference``: also fly :mod:`simtools.evaluation.online`'s reference (the
+    planners of ``online.PLANNERS`` among ``planners``, the same seeds)."""
 
     worlds: tuple[str, ...] = ("baxall", "singapore")
     random: int = 0
@@ -51,6 +54,7 @@ class FlightsOptions:
     gate: GatePolicy = field(default_factory=GatePolicy)
     prior: str = "site"
     max_time_s: float = 300.0
+    online_reference: bool = True
 
 
 def sites_for(worlds: Sequence[str], random: int, random_size_m: float) -> list[Site]:
@@ -83,18 +87,21 @@ def run_flights(
     models = models or load_models()
     sites = sites_for(o.worlds, o.random, o.random_size_m)
     rows = fly_group("flights", sites, setups_for(o), models, log)
+    ref = online_reference_flights(o, sites, rows, models, log)
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out / "flights.csv")
-    write_timings(rows, out / "timings.csv")
+    write_csv([*rows, *ref], out / "flights.csv")
+    write_timings([*rows, *ref], out / "timings.csv")
     prior = PRIOR_SITE if o.prior == "site" else PRIOR_NONE
     lines = [
         f"Prior {prior}; segmentation {o.segmentation}; gate {o.gate.label}; drift and "
         f"camera-noise seeds 0..{o.seeds - 1}.",
         "",
     ]
+    if ref:
+        lines += [f"Beside the planners: the {online.DESCRIPTION}, same seeds.", ""]
     for name in o.worlds:
         site = named_site(name).name
-        lines += [f"### {site}", "", *planner_table(rows, site), ""]
+        lines += [f"### {site}", "", *planner_table(rows, site, online.table_rows(ref, site)), ""]
     if o.random:
         lines += [
             f"### {o.random} random worlds ({o.random_size_m:g} m)",
@@ -104,7 +111,23 @@ def run_flights(
         ]
     (out / "flights.md").write_text("\n".join(lines))
     draw_trajectories([r for r in rows if not r.site.random], out)
-    return rows
+    return [*rows, *ref]
+
+
+def online_reference_flights(
+    o: FlightsOptions, sites: Sequence[Site], rows: Sequence[Row], models: Models, log: Log
+) -> list[Row]:
+    """The online reference of ``eval flights`` (none where it is switched off, where no
+    reference planner is flown, or where the flights themselves are the reference)."""
+    planners = [p for p in online.PLANNERS if p in o.planners]
+    base = FlightSetup((0.0, 0.0), (0.0, 0.0), max_time_s=o.max_time_s)
+    same = (o.segmentation, o.gate, o.prior) == ("oracle", GatePolicy("always"), "none")
+    if not o.online_reference or not planners or same:
+        return []
+    named = [s for s in sites if not s.random]
+    return online.fly_reference(
+        named, base, range(o.seeds), models, log, dwa_flights(rows), planners
+    )
 
 
 # ------------------------------------------------------------------ eval all
@@ -340,8 +363,15 @@ def relative(value: float, reference: float) -> str:
     return f"{abs(change):.0f} % {'below' if change < 0 else 'above'}"
 
 
-def benchmarks(main: Sequence[Row], rnd: Sequence[Row], prov: Provenance, seeds: str) -> list[str]:
-    """The issue's benchmarks, seed-determined ones only (speed is in the wall-clock part)."""
+def benchmarks(
+    main: Sequence[Row],
+    rnd: Sequence[Row],
+    prov: Provenance,
+    seeds: str,
+    more: Sequence[str] = (),
+) -> list[str]:
+    """The issue's benchmarks, seed-determined ones only (speed is in the wall-clock part);
+    ``more``: further rows of the table (e.g. :func:`online.benchmark_lines`)."""
 
     def of(world: str, planner: str) -> list[Row]:
         return [r for r in main if r.site.name == world and r.result.setup.planner == planner]
@@ -399,6 +429,7 @@ def benchmarks(main: Sequence[Row], rnd: Sequence[Row], prov: Provenance, seeds:
             f"| {'yes' if met else 'no'} |"
         )
     lines += [
+        *more,
         "| lockstep speed, learned segmentation | >= 10x real time | in the wall-clock "
         "section at the end (not seed-determined) | | |",
         "",
@@ -417,10 +448,18 @@ class AllFlights:
     gate: list[Row]
     ablations: list[Row]
     random: list[Row]
+    online: list[Row] = field(default_factory=list)
 
     @property
     def every(self) -> list[Row]:
-        return [*self.main, *self.no_prior, *self.gate, *self.ablations, *self.random]
+        return [
+            *self.main,
+            *self.no_prior,
+            *self.gate,
+            *self.ablations,
+            *self.random,
+            *self.online,
+        ]
 
     @property
     def gate_rows(self) -> list[Row]:
@@ -465,6 +504,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
         log,
     )
     ref_none = dwa_flights(no_prior)
+    reference = online.fly_reference(default, base, [0], models, log, ref_none)
     gate = fly_group(
         "gate",
         default,
@@ -490,7 +530,7 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
     )
     rnd_sites = [random_site(i, o.random_size_m) for i in range(o.random)]
     rnd = fly_group("random", rnd_sites, [*setups(planner="dwa"), *setups()], models, log)
-    return AllFlights(main, no_prior, gate, ablations, rnd)
+    return AllFlights(main, no_prior, gate, ablations, rnd, reference)
 
 
 AVOIDED_NOTE = (
@@ -552,14 +592,27 @@ def seeded_markdown(
         *segmentation_section(DEFAULT_WORLDS),
         *gate_section,
         *gate_flight_section(f.gate_rows, prov),
-        *benchmarks(f.main, f.random, prov, seeds),
+        *benchmarks(f.main, f.random, prov, seeds, online.benchmark_lines(f.no_prior, f.online)),
         "## Flights on the default worlds (site prior: the world's true labels)",
         "",
         AVOIDED_NOTE + " The paper's Table 2 rows are its own shorter flights in Unity.",
         "",
     ]
+    md += [
+        f"Each table also shows the {online.DESCRIPTION}, seed 0: what this camera allows, "
+        "beside the lower bound (a map of the whole site no vehicle has).",
+        "",
+    ]
     for w in DEFAULT_WORLDS:
-        md += [f"### {w}", "", *planner_table(f.main, w), "", prov.line(seeds, PRIOR_SITE), ""]
+        extra = online.table_rows(f.online, w)
+        md += [
+            f"### {w}",
+            "",
+            *planner_table(f.main, w, extra),
+            "",
+            prov.line(seeds, PRIOR_SITE),
+            "",
+        ]
     md += [
         "Trajectories (seed 0): true track cyan, estimate yellow, the lower bound's path white, "
         "unreliable ground tinted red.",
@@ -568,7 +621,15 @@ def seeded_markdown(
     md += [f"![trajectories]({os.path.relpath(p, md_path.parent)})" for p in figures] + [""]
     md += ["## Without the site prior (the map only from what the camera has seen)", ""]
     for w in DEFAULT_WORLDS:
-        md += [f"### {w}", "", *planner_table(f.no_prior, w), "", prov.line("0", PRIOR_NONE), ""]
+        extra = online.table_rows(f.online, w)
+        md += [
+            f"### {w}",
+            "",
+            *planner_table(f.no_prior, w, extra),
+            "",
+            prov.line("0", PRIOR_NONE),
+            "",
+        ]
     md += [
         f"## {o.random} random worlds ({o.random_size_m:g} m, site prior)",
         "",

@@ -325,9 +325,30 @@ PLANNER_TABLE_HEAD = (
 )
 
 
-def planner_table(rows: Sequence[Row], world: str) -> list[str]:
+def planner_line(name: str, rs: Sequence[Row]) -> str:
+    """One row of :func:`planner_table`: ``rs`` (flights of one kind) under ``name``."""
+    res = [r.result for r in rs]
+    return (
+        f"| {name} | {len(rs)} | {spread((x.score.flight_m for x in res), 1)} "
+        f"| {spread((x.score.unreliable_m for x in res), 1)} "
+        f"| {spread((r.avoided for r in rs), 2)} "
+        f"| {sum(x.reached for x in res)}/{len(res)} "
+        f"| {sum(x.reached_true for x in res)}/{len(res)} "
+        f"| {spread((x.goal_error_m for x in res), 1)} "
+        f"| {_mean(x.score.duration_s for x in res):.1f} "
+        f"| {spread((x.score.rms_error_m for x in res), 2)} "
+        f"| {_mean(x.score.final_error_m for x in res):.2f} "
+        f"| {_mean(x.keyframe_share for x in res):.3f} "
+        f"| {spread((x.map_error for x in res), 3)} |"
+    )
+
+
+def planner_table(
+    rows: Sequence[Row], world: str, extra: Sequence[tuple[str, Sequence[Row]]] = ()
+) -> list[str]:
     """Markdown rows for one world: per planner the mean over seeds, ``[min, max]`` over
-    the seeds beside when there are several, then the lower bound and the paper's
+    the seeds beside when there are several, then each of ``extra`` (a name and its
+    flights, e.g. the online reference), the lower bound and the paper's
     Table 2 rows. ``reached (planner)`` is the planner's verdict on its estimated pose;
     ``reached (true)`` whether the true end point lies within the goal tolerance
     (:attr:`FlightResult.reached_true`); ``true goal error m``: the true end point's
@@ -335,21 +356,10 @@ def planner_table(rows: Sequence[Row], world: str) -> list[str]:
     lines = [PLANNER_TABLE_HEAD, "|---" * 13 + "|"]
     mine = [r for r in rows if r.site.name == world]
     for planner in dict.fromkeys(r.result.setup.planner for r in mine):
-        rs = [r for r in mine if r.result.setup.planner == planner]
-        res = [r.result for r in rs]
-        lines.append(
-            f"| {planner} | {len(rs)} | {spread((x.score.flight_m for x in res), 1)} "
-            f"| {spread((x.score.unreliable_m for x in res), 1)} "
-            f"| {spread((r.avoided for r in rs), 2)} "
-            f"| {sum(x.reached for x in res)}/{len(res)} "
-            f"| {sum(x.reached_true for x in res)}/{len(res)} "
-            f"| {spread((x.goal_error_m for x in res), 1)} "
-            f"| {_mean(x.score.duration_s for x in res):.1f} "
-            f"| {spread((x.score.rms_error_m for x in res), 2)} "
-            f"| {_mean(x.score.final_error_m for x in res):.2f} "
-            f"| {_mean(x.keyframe_share for x in res):.3f} "
-            f"| {spread((x.map_error for x in res), 3)} |"
-        )
+        lines.append(planner_line(planner, [r for r in mine if r.result.setup.planner == planner]))
+    for name, rs in extra:
+        if rs:
+            lines.append(planner_line(name, rs))
     if mine:
         b = mine[0].site.bound
         lines.append(

@@ -83,7 +83,7 @@ def test_the_bootstrap_interval_repeats_for_its_seed_and_brackets_the_mean() -> 
 
 
 def test_the_overlap_gate_measures_how_much_of_the_footprint_is_new() -> None:
-    camera = CameraModel()
+    camera = CameraModel(mount_pitch_rad=0.0)  # nadir: the footprint by hand below
     here = Pose(0.0, 0.0, -25.0)
     # Footprint from 25 m with a 70 degree lens: 35 m wide (east), 26.3 m long (north).
     assert footprint_moved_share(camera, here, None) == 1.0

@@ -21,7 +21,7 @@ WORLD = flat_world(size_px=400, mpp=0.25, patches=(("water", 0, 100, 0, 50),))
 def hover_log(tmp_path: Path, east_m: float, seconds: float = 60.0) -> list[dict[str, str]]:
     """Hover 15 m up at (50, east_m) for ``seconds``; the truth log of what was published."""
     placement = Placement(WORLD, 0.0, 0.0)
-    model = VisualDrift(placement, CameraModel(), seed=3)
+    model = VisualDrift(placement, CameraModel(mount_pitch_rad=0.0), seed=3)
     truth = VehicleState(position_ned_m=(50.0, east_m, -15.0), on_ground=False)
     path = tmp_path / f"truth-{east_m:.0f}.csv"
     dt = 0.01
@@ -62,7 +62,7 @@ def test_estimate_drifts_at_least_5x_faster_over_water_than_grass(tmp_path: Path
 
 def test_zero_rates_give_zero_drift() -> None:
     still = dataclasses.replace(WORLD.drift, vo_good_rate=0.0, vo_bad_rate=0.0, gps_shadow_rate=0.0)
-    model = VisualDrift(Placement(WORLD, 0.0, 0.0), CameraModel(), still)
+    model = VisualDrift(Placement(WORLD, 0.0, 0.0), CameraModel(mount_pitch_rad=0.0), still)
     truth = VehicleState(position_ned_m=(50.0, 20.0, -15.0), on_ground=False)
     for _ in range(100):
         error = model.step(truth, 0.01)
@@ -73,7 +73,7 @@ def test_gps_shadow_degrades_the_claimed_accuracy() -> None:
     heights = np.zeros(WORLD.labels.shape, np.float32)
     heights[180:220, 340:380] = 120.0  # a tower around north 50 m, east 90 m
     world = dataclasses.replace(WORLD, heights_m=heights, shadow_radius_m=15.0)
-    model = VisualDrift(Placement(world, 0.0, 0.0), CameraModel())
+    model = VisualDrift(Placement(world, 0.0, 0.0), CameraModel(mount_pitch_rad=0.0))
     near = model.step(VehicleState(position_ned_m=(50.0, 75.0, -15.0), on_ground=False), 0.01)
     far = model.step(VehicleState(position_ned_m=(50.0, 55.0, -15.0), on_ground=False), 0.01)
     assert near.gps_eph_m == world.drift.gps_shadow_eph_m and near.satellites < far.satellites
@@ -90,7 +90,7 @@ def test_the_view_tilts_with_the_configured_drag() -> None:
     placement = Placement(WORLD, 0.0, 0.0)
     quality = {}
     for drag in (0.0, 1.0):
-        model = VisualDrift(placement, CameraModel(), seed=3, drag_per_s=drag)
+        model = VisualDrift(placement, CameraModel(mount_pitch_rad=0.0), seed=3, drag_per_s=drag)
         expected = 1.0 - model.view_unreliable_share(placement.world_pose(truth, drag))
         quality[drag] = model.step(truth, 0.01).vo_quality
         assert quality[drag] == expected, drag

@@ -80,7 +80,7 @@ def oracle_project(points_ne_m: Array, pose: Pose, camera: CameraModel) -> tuple
 
 
 CASES = [
-    (Pose(12.0, -7.0, -25.0, 0.10, -0.15, 0.70), CameraModel(640, 480, math.radians(70.0))),
+    (Pose(12.0, -7.0, -25.0, 0.10, -0.15, 0.70), CameraModel(640, 480, math.radians(70.0), 0.0)),
     (
         Pose(-30.0, 40.0, -40.0, -0.20, 0.05, -2.50),
         CameraModel(640, 480, math.radians(70.0), math.radians(20.0)),
@@ -160,7 +160,7 @@ def test_pixel_rays_meet_the_ground_where_opencv_sees_it(pose: Pose, camera: Cam
 # principal point is (319.5, 239.5). At 20 m up a ground offset of 5 m is 5/20 of f.
 F_PX = 320.0 / math.tan(math.radians(35.0))
 QUARTER = F_PX * 5.0 / 20.0  # 114.25 px
-NADIR = CameraModel(640, 480, math.radians(70.0))
+NADIR = CameraModel(640, 480, math.radians(70.0), 0.0)
 
 
 @pytest.mark.parametrize(

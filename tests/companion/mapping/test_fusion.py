@@ -64,7 +64,13 @@ def _fuse(frames: list[tuple[int, float]], cfg: CostMapConfig) -> CostMap:
     cmap = empty_costmap(GridSpec(0.0, 0.0, 1.0, 40, 40))
     for label, t in frames:
         cmap = integrate(
-            cmap, _frame(label), Pose(20.0, 20.0, -15.0), CameraModel(160, 120), HAND, cfg, t
+            cmap,
+            _frame(label),
+            Pose(20.0, 20.0, -15.0),
+            CameraModel(160, 120, mount_pitch_rad=0.0),
+            HAND,
+            cfg,
+            t,
         )
     return cmap
 
@@ -73,7 +79,13 @@ def test_two_observations_of_a_cell_fuse_to_the_hand_worked_decaying_mean() -> N
     cfg = CostMapConfig(prior_cost=0.3, prior_weight=0.75, half_life_s=10.0, inflation_m=0.0)
     before = empty_costmap(GridSpec(0.0, 0.0, 1.0, 40, 40))
     first = integrate(
-        before, _frame(WATER), Pose(20.0, 20.0, -15.0), CameraModel(160, 120), HAND, cfg, 0.0
+        before,
+        _frame(WATER),
+        Pose(20.0, 20.0, -15.0),
+        CameraModel(160, 120, mount_pitch_rad=0.0),
+        HAND,
+        cfg,
+        0.0,
     )
     assert before.weight.sum() == 0 and before.frames == 0  # the input is untouched
     # Water at t = 0 s, grass at t = 20 s: two half-lives, so the water's weight is
@@ -116,7 +128,7 @@ def test_a_cell_is_an_obstacle_while_most_of_its_decayed_weight_says_so() -> Non
 
 def test_rolling_window_keeps_evidence_in_its_world_cells() -> None:
     grid = GridSpec(0.0, 0.0, 1.0, 40, 40)
-    camera = CameraModel(160, 120)
+    camera = CameraModel(160, 120, mount_pitch_rad=0.0)
     cfg = CostMapConfig(pixel_stride=4)
     prof = get_profile("default")
     water = np.full((120, 160), 5, np.uint8)

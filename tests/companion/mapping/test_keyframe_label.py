@@ -16,7 +16,7 @@ def test_label_rule_new_ground_is_a_keyframe_the_same_view_again_is_not() -> Non
     profile = get_profile("default")
     config = CostMapConfig(half_life_s=None)
     cmap = empty_costmap(GridSpec.covering(0.0, 0.0, 100.0, 100.0, 1.0))
-    camera = CameraModel(160, 120)
+    camera = CameraModel(160, 120, mount_pitch_rad=0.0)
     labels = np.full((120, 160), 1, np.uint8)  # paved area: far from the 0.5 prior
     pose = Pose(50.0, 50.0, -20.0)
     rule = LabelRule()

@@ -20,7 +20,7 @@ from companion.perception.segmenter import Segmenter
 from sitl_mock.render import render
 
 ROOT = Path(__file__).resolve().parents[3]
-CAMERA = CameraModel(384, 256, math.radians(70.0))
+CAMERA = CameraModel(384, 256, math.radians(70.0), 0.0)
 CONFIG = PerceptionConfig(CAMERA, get_profile("baxall"), CostMapConfig(half_life_s=None))
 
 

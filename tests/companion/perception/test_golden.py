@@ -29,7 +29,7 @@ POSE = Pose(70.0, 90.0, -30.0, 0.02, -0.03, 0.6)
 
 def pinned_frame() -> tuple[np.ndarray, np.ndarray]:
     world = load_world(ROOT / "sitl_mock" / "worlds" / "baxall")
-    frame = render(world, POSE, CameraModel(384, 256, math.radians(70.0)))
+    frame = render(world, POSE, CameraModel(384, 256, math.radians(70.0), 0.0))
     return np.ascontiguousarray(frame.rgb[..., ::-1]), frame.labels
 
 
