@@ -18,8 +18,7 @@ from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from simtools.evaluation import online
 from simtools.evaluation.lockstep import FlightResult, FlightSetup, GatePolicy, Models
 from simtools.evaluation.metrics import TrackScore
-from simtools.evaluation.run import FlightsOptions, benchmarks, machine, run_flights
-from simtools.evaluation.run import Provenance
+from simtools.evaluation.run import FlightsOptions, Provenance, benchmarks, machine, run_flights
 from simtools.evaluation.suite import Row, Site, planner_table
 from sitl_mock.worldgen import generate
 from tests.worlds import flat_world
