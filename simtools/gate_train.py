@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from companion.core.camera_model import CameraModel, Pose
+from companion.core.camera_model import DEFAULT_MOUNT_PITCH_DEG, CameraModel, Pose
 from companion.core.grid import GridSpec
 from companion.mapping.config import CostMapConfig
 from companion.mapping.costs import PROFILES, get_profile
@@ -40,6 +40,9 @@ class GateDataConfig:
     speed_m_s: tuple[float, float] = (2.0, 6.0)
     seed: int = 0
     rule: LabelRule = field(default_factory=LabelRule)
+    mount_pitch_deg: float = DEFAULT_MOUNT_PITCH_DEG
+    """The rendering camera's mount tilt, degrees (the app's camera's by default; the
+    shipped gate's data recorded 0: it was trained looking straight down)."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +69,7 @@ def fly_world(
 
     world = load_world(world_dir)
     profile = get_profile(world.preset if world.preset in PROFILES else "default")
-    camera = CameraModel(640, 480)
+    camera = CameraModel(640, 480, mount_pitch_rad=math.radians(config.mount_pitch_deg))
     cm_config = CostMapConfig(half_life_s=None)
     grid = GridSpec.covering(0.0, 0.0, world.size_north_m, world.size_east_m, 1.0)
     samples: list[GateSample] = []

@@ -270,9 +270,12 @@ def no_network(_: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
 
 @pytest.fixture(scope="module")
 def oracle_models() -> Models:
-    # No network: an oracle flight must never call it.
+    # No network: an oracle flight must never call it. The camera looks straight down
+    # (the app's, untilted): the band flights' hand-worked figures (a 26 m footprint
+    # centred under the vehicle, every cell within the map-error radius of the track
+    # seen) assume it; the default tilt never sees the ground behind the start.
     gate = GateWeights.load(WEIGHTS_DIR / "gate.json")
-    return Models(no_network, gate, AppConfig().camera.model())
+    return Models(no_network, gate, replace(AppConfig().camera.model(), mount_pitch_rad=0.0))
 
 
 def band_flight(

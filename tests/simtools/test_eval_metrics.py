@@ -123,8 +123,10 @@ def test_the_gate_data_config_is_rebuilt_from_every_saved_field() -> None:
         "speed_m_s": [1.0, 2.0],
         "seed": 7,
         "rule": {"cost_delta": 0.2, "min_changed_share": 0.4},
+        "mount_pitch_deg": 12.5,
     }
     c = gate_data_config(raw)
+    assert c.mount_pitch_deg == 12.5
     assert (c.flights_per_world, c.frames_per_flight, c.seed) == (8, 12, 7)
     assert c.frame_interval_s == 0.25
     assert c.altitude_m == (30.0, 35.0) and c.speed_m_s == (1.0, 2.0)
@@ -136,3 +138,5 @@ def test_the_gate_data_config_is_rebuilt_from_every_saved_field() -> None:
 def test_the_shipped_gate_metadata_holds_every_data_config_field() -> None:
     raw = json.loads((WEIGHTS_DIR / "gate.json").read_text())["meta"]["data_config"]
     assert gate_data_config(raw).seed == raw["seed"]
+    # The shipped gate was trained looking straight down; its flights are rebuilt so.
+    assert gate_data_config(raw).mount_pitch_deg == 0.0
