@@ -7,7 +7,8 @@ steady-cruise pitch and at full forward acceleration), how far the far edge's
 ground point moves for a 1 degree pitch error and a 1 m altitude error, and
 the shipped segmentation's unreliable-group IoU and mIoU against the mock's
 true labels on renders of both default worlds at that tilt (whole image and
-far third). See :mod:`simtools.tilt`.
+far third; n/a where the whole view cannot fit inside a world). See
+:mod:`simtools.tilt`.
 
     .venv/bin/python bench/bench_tilt.py [--tilts 0,15,30,40,45,50]
         [--altitudes 20,25] [--frames 12] [--weights PATH.onnx]
@@ -47,9 +48,12 @@ def main() -> None:
     worlds = [WORLDS / "baxall", WORLDS / "singapore"]
     segmenter = None if args.no_masks else Segmenter(args.weights, "onnx", 2)
 
-    def quality(camera: CameraModel, altitude_m: float) -> MaskQuality:
+    def quality(camera: CameraModel, altitude_m: float) -> MaskQuality | None:
         assert segmenter is not None
-        return mask_quality(worlds, camera, altitude_m, segmenter, args.frames, args.seed)
+        try:
+            return mask_quality(worlds, camera, altitude_m, segmenter, args.frames, args.seed)
+        except ValueError:  # the view cannot fit inside one of the worlds: n/a
+            return None
 
     started = time.monotonic()
     rows = [

@@ -157,10 +157,10 @@ def tilt_row(
     tilt_deg: float,
     altitude_m: float,
     cruise_m_s: float,
-    quality: Callable[[CameraModel, float], MaskQuality] | None = None,
+    quality: Callable[[CameraModel, float], MaskQuality | None] | None = None,
 ) -> TiltRow:
     """Measure ``base`` tilted ``tilt_deg`` at ``altitude_m``; ``quality``: the mask
-    scorer (None: geometry only)."""
+    scorer (None: geometry only; it may answer None: not measured there)."""
     camera = replace(base, mount_pitch_rad=math.radians(tilt_deg))
     near, far = edge_ground_m(camera, altitude_m)
     cruise = edge_ground_m(camera, altitude_m, airframe_pitch_rad(cruise_m_s))[1]
