@@ -82,13 +82,13 @@ def _dataset(out: Path, *extra: str) -> None:
 
 
 def test_the_dataset_renders_at_the_given_tilt_and_records_it(tmp_path: Path) -> None:
-    _dataset(tmp_path / "t", "--camera-pitch-deg", "40", "--altitude-m", "20,30")
+    _dataset(tmp_path / "t", "--camera-pitch-deg", "30", "--altitude-m", "20,30")
     meta = json.loads((tmp_path / "t" / "dataset.json").read_text())
     assert meta["camera"] == {
         "width_px": 96,
         "height_px": 64,
         "hfov_deg": 70.0,
-        "mount_pitch_deg": 40.0,
+        "mount_pitch_deg": 30.0,
     }
     assert (meta["world"], meta["frames"], meta["seed"]) == ("baxall", 5, 3)
     assert meta["altitude_m"] == [20.0, 30.0] and meta["max_tilt_deg"] == 8.0
@@ -103,9 +103,10 @@ def test_the_dataset_renders_at_the_given_tilt_and_records_it(tmp_path: Path) ->
             *(math.radians(float(p[k])) for k in ("roll_deg", "pitch_deg", "yaw_deg")),
         )
         _, label = pdata.read_pair(tmp_path / "t", p["id"])
-        # The labels are the clean view at the recorded pose from the TILTED camera
+        # The labels are the clean view at the recorded pose from the camera at the GIVEN tilt
+    # (30 degrees, not the default)
         # (the pose is rounded to a millimetre in the CSV: a few edge pixels may move).
-        tilted = render_clean(world, pose, CameraModel(96, 64, math.radians(70), math.radians(40)))
+        tilted = render_clean(world, pose, CameraModel(96, 64, math.radians(70), math.radians(30)))
         nadir = render_clean(world, pose, CameraModel(96, 64, math.radians(70), 0.0))
         assert np.mean(label == tilted.labels) > 0.99
         assert np.mean(label == nadir.labels) < 0.9
