@@ -18,7 +18,16 @@ from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from simtools.evaluation import online
 from simtools.evaluation.lockstep import FlightResult, FlightSetup, GatePolicy, Models
 from simtools.evaluation.metrics import TrackScore
-from simtools.evaluation.run import FlightsOptions, Provenance, benchmarks, machine, run_flights
+from simtools.evaluation.run import (
+    AllFlights,
+    AllOptions,
+    FlightsOptions,
+    Provenance,
+    benchmarks,
+    machine,
+    run_flights,
+    seeded_markdown,
+)
 from simtools.evaluation.suite import Row, Site, planner_table
 from sitl_mock.worldgen import generate
 from tests.worlds import flat_world
@@ -170,3 +179,25 @@ def test_eval_flights_flies_and_prints_the_reference(tmp_path: Path, oracle_mode
         "flights"
     ]
     assert machine()  # the provenance helper the tables use still answers
+
+
+def test_eval_all_prints_the_reference_in_both_tables_and_the_benchmarks(tmp_path: Path) -> None:
+    site = _site("baxall")
+    main = _rows("main", site, "hierarchical", [10.0], 12.0)
+    no_prior = _rows("no-prior", site, "hierarchical", [11.0], 12.0)  # avoided 0.1
+    reference = _rows("online-reference", site, "hierarchical", [7.0], 12.0)  # avoided 0.5
+    f = AllFlights(main, no_prior, [], [], [], reference)
+    md = seeded_markdown(
+        f,
+        AllOptions(seeds=1, random=0),
+        Provenance("c", "m"),
+        tmp_path / "r.md",
+        tmp_path,
+        [],
+        [],
+    )
+    rows = [line for line in md if line.startswith(f"| {online.label('hierarchical')} |")]
+    assert len(rows) == 2  # the site-prior table and the no-prior table of baxall
+    assert all(r.split("|")[5].strip() == "0.50" for r in rows)
+    (bench,) = [line for line in md if "share of the online reference reached" in line]
+    assert "| 0.20 |" in bench  # 0.1 / 0.5

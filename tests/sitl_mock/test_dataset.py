@@ -104,7 +104,7 @@ def test_the_dataset_renders_at_the_given_tilt_and_records_it(tmp_path: Path) ->
         )
         _, label = pdata.read_pair(tmp_path / "t", p["id"])
         # The labels are the clean view at the recorded pose from the camera at the GIVEN tilt
-    # (30 degrees, not the default)
+        # (30 degrees, not the default)
         # (the pose is rounded to a millimetre in the CSV: a few edge pixels may move).
         tilted = render_clean(world, pose, CameraModel(96, 64, math.radians(70), math.radians(30)))
         nadir = render_clean(world, pose, CameraModel(96, 64, math.radians(70), 0.0))
