@@ -40,7 +40,8 @@ def main() -> None:
     export_onnx(WEIGHTS / f"{args.name}.pt", WEIGHTS / f"{args.name}.onnx")
     (WEIGHTS / f"{args.name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     miou, epoch = meta["val_miou_at_input_size"], meta["best_epoch"]
-    print(f"{args.name}: val mIoU {miou:.4f} at epoch {epoch}")
+    tilt = meta.get("camera_mount_pitch_deg")  # None: SDD or data without dataset.json
+    print(f"{args.name}: val mIoU {miou:.4f} at epoch {epoch}, camera tilt {tilt} deg")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Golden outputs of the shipped weights on pinned frames.
 
 The frame is a clean render of the checked-in Baxall world (no SDD image may be
-committed). ``UPDATE_GOLDEN=1 pytest tests/companion/perception/test_golden.py``
-rewrites the pinned masks after a deliberate retraining.
+committed), by the default camera (its mount tilt: what the app flies).
+``UPDATE_GOLDEN=1 pytest tests/companion/perception/test_golden.py`` rewrites the
+pinned masks after a deliberate retraining.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.core.camera_model import CameraModel, Pose
+from companion.core.camera_model import DEFAULT_MOUNT_PITCH_DEG, CameraModel, Pose
 from companion.core.sitemap import load_world
 from companion.perception.segmenter import Segmenter
 from sitl_mock.render import render
@@ -29,7 +30,7 @@ POSE = Pose(70.0, 90.0, -30.0, 0.02, -0.03, 0.6)
 
 def pinned_frame() -> tuple[np.ndarray, np.ndarray]:
     world = load_world(ROOT / "sitl_mock" / "worlds" / "baxall")
-    frame = render(world, POSE, CameraModel(384, 256, math.radians(70.0), 0.0))
+    frame = render(world, POSE, CameraModel(384, 256, math.radians(70.0)))
     return np.ascontiguousarray(frame.rgb[..., ::-1]), frame.labels
 
 
@@ -71,3 +72,13 @@ def test_shipped_weights_carry_their_metadata(name: str) -> None:
     ):
         assert key in meta, key
     assert meta["arch"] == "canh" and 0.0 < meta["val_miou_at_input_size"] <= 1.0
+
+
+def test_the_sim_weights_were_trained_at_the_default_cameras_tilt() -> None:
+    # The mock renders and the app projects at the default tilt: the network that flies
+    # against it must have been trained on renders at that tilt (its data's dataset.json).
+    meta = json.loads((WEIGHTS / "canh-sim.json").read_text())
+    assert meta["camera_mount_pitch_deg"] == DEFAULT_MOUNT_PITCH_DEG
+    assert all(
+        cam["mount_pitch_deg"] == DEFAULT_MOUNT_PITCH_DEG for cam in meta["data_cameras"].values()
+    )
