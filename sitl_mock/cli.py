@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.core.camera_model import CameraModel
+from companion.core.camera_model import DEFAULT_MOUNT_PITCH_DEG, CameraModel
 from sitl_mock.camera_server import CameraServer, CameraServerConfig
 from sitl_mock.faults import FaultPlan, TimeWindow
 from sitl_mock.follow import FollowConfig, serve_camera
@@ -134,7 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     scene.add_argument("--camera-rate-hz", type=float, default=15.0)
     scene.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     scene.add_argument("--camera-hfov-deg", type=float, default=70.0)
-    scene.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    scene.add_argument(
+        "--camera-pitch-deg",
+        type=float,
+        default=DEFAULT_MOUNT_PITCH_DEG,
+        help="mount tilt from nadir",
+    )
     scene.add_argument("--no-drift", action="store_true", help="publish the truth (zero drift)")
     scene.add_argument("--drift-seed", type=int, default=0)
     faults = run.add_argument_group("fault injection")
@@ -206,7 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     camera.add_argument("--camera-size", type=_size, default=(640, 480), metavar="WIDTHxHEIGHT")
     camera.add_argument("--camera-hfov-deg", type=float, default=70.0)
-    camera.add_argument("--camera-pitch-deg", type=float, default=0.0, help="mount tilt from nadir")
+    camera.add_argument(
+        "--camera-pitch-deg",
+        type=float,
+        default=DEFAULT_MOUNT_PITCH_DEG,
+        help="mount tilt from nadir",
+    )
     camera.add_argument("--stream-hz", type=float, default=25.0, help="pose rate asked for")
     camera.add_argument("--seed", type=int, default=0)
 
@@ -217,6 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--seed", type=int, default=0)
     dataset.add_argument("--camera-size", type=_size, default=(768, 512), metavar="WIDTHxHEIGHT")
     dataset.add_argument("--camera-hfov-deg", type=float, default=70.0)
+    dataset.add_argument(
+        "--camera-pitch-deg",
+        type=float,
+        default=DEFAULT_MOUNT_PITCH_DEG,
+        help="mount tilt from nadir, degrees (recorded in dataset.json)",
+    )
     dataset.add_argument("--altitude-m", type=_pair, default=(20.0, 40.0), metavar="MIN,MAX")
     dataset.add_argument("--max-tilt-deg", type=float, default=8.0)
 
@@ -378,11 +394,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sitl_mock.dataset import DatasetConfig, write_dataset
 
         try:
-            width, height = args.camera_size
             cfg = DatasetConfig(
                 frames=args.frames,
                 seed=args.seed,
-                camera=CameraModel(width, height, math.radians(args.camera_hfov_deg)),
+                camera=_camera_model(args),
                 altitude_m=args.altitude_m,
                 max_tilt_rad=math.radians(args.max_tilt_deg),
             )
