@@ -91,10 +91,14 @@ def test_a_saved_site_map_loaded_into_a_second_flight_changes_its_path(
     oracle_models: Models,
     tmp_path: Path,
 ) -> None:
-    """Water 24 m wide across the line, flown at 20 m: the camera (28 m wide there) sees
-    the water and the grass beside it, but only 10 m ahead, and the first flight crosses
-    it on its line; the second, from the first one's saved map, knows before take-off
-    that the grass beside the water is good ground and flies round."""
+    """Water 24 m wide across the line, flown at 20 m with a camera looking straight down
+    (28 m wide there): it sees the water and the grass beside it, but only 10 m ahead,
+    and the first flight crosses it on its line; the second, from the first one's saved
+    map, knows before take-off that the grass beside the water is good ground and flies
+    round. (The app's forward-tilted camera sees the water 49 m ahead and flies round it
+    the first time: the premise needs a camera that cannot.)"""
+    nadir = replace(oracle_models, camera=replace(oracle_models.camera, mount_pitch_rad=0.0))
+    oracle_models = nadir
     world = world_with(water_ne_m=(26.0, 34.0, 18.0, 42.0))
     first = flight(world, oracle_models, altitude_m=20.0)
     assert first.reached_true

@@ -186,7 +186,7 @@ def test_eval_all_prints_the_reference_in_both_tables_and_the_benchmarks(tmp_pat
     main = _rows("main", site, "hierarchical", [10.0], 12.0)
     no_prior = _rows("no-prior", site, "hierarchical", [11.0], 12.0)  # avoided 0.1
     reference = _rows("online-reference", site, "hierarchical", [7.0], 12.0)  # avoided 0.5
-    f = AllFlights(main, no_prior, [], [], [], reference)
+    f = AllFlights(main, no_prior, [], [], [], online=reference)
     md = seeded_markdown(
         f,
         AllOptions(seeds=1, random=0),
