@@ -13,7 +13,7 @@ import os
 from typing import Any
 
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mission.model import Mission, MissionRejected, parse_mission_payload
@@ -107,6 +107,21 @@ def _check(payload: bytes, doc: Any | None) -> None:
         assert isinstance(mission, Mission)
 
 
+def _as_read(payload: bytes, doc: dict[str, Any]) -> dict[str, Any]:
+    """The document as YAML reads ``payload`` back (``doc`` when it reads no mapping).
+
+    PyYAML writes a key holding NEL (U+0085) with the character raw inside its quotes
+    and reads it back folded into a space (found by the 10,000-document run): the
+    refusal names the key the payload holds, which is what its paths are checked
+    against.
+    """
+    try:
+        read = yaml.safe_load(payload)
+    except yaml.YAMLError:
+        return doc
+    return read if isinstance(read, dict) else doc
+
+
 def _json(doc: Any) -> bytes | None:
     try:
         return json.dumps(doc, allow_nan=True).encode()
@@ -116,11 +131,13 @@ def _json(doc: Any) -> bytes | None:
 
 @FUZZ
 @given(doc=mutated_documents())
+@example(doc={**VALID_DOCUMENT, "\x85": None})  # what the 10,000-document run found
 def test_mutated_documents_are_accepted_or_refused_with_paths(doc: dict[str, Any]) -> None:
     payload = _json(doc)
     if payload is not None:
         _check(payload, doc)
-    _check(yaml.safe_dump(doc, allow_unicode=True).encode(), doc)
+    text = yaml.safe_dump(doc, allow_unicode=True).encode()
+    _check(text, _as_read(text, doc))
 
 
 @FUZZ
