@@ -30,6 +30,7 @@ from companion.perception.segmenter import Segmenter
 from companion.runtime.app import Application
 from companion.runtime.autopilot import Autopilot
 from companion.runtime.flightlog import FlightLog
+from companion.runtime.health import health_log_task
 from companion.runtime.notify import Notifier, watchdog_task
 from companion.runtime.run_types import RunOptions, RunResult
 from companion.runtime.telemetry import VehicleTelemetry
@@ -98,8 +99,9 @@ async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
     One root TaskGroup: the vehicle's telemetry readers (``pose-position``,
     ``pose-attitude``, ``vehicle-status``, ``keep-streams``) for the whole run, and
     ``missions`` (each mission's Application and its own TaskGroup inside it),
-    ``systemd-watchdog`` (WATCHDOG=1 from the loop) and ``shutdown`` (STOPPING=1 and
-    the stop event every mission sees); in service mode also ``mqtt`` (the broker
+    ``systemd-watchdog`` (WATCHDOG=1 from the loop), ``shutdown`` (STOPPING=1 and
+    the stop event every mission sees) and ``health-log`` (the task and thread counts
+    every 10 s at INFO: :mod:`companion.runtime.health`); in service mode also ``mqtt`` (the broker
     connection) and ``telemetry`` (its publisher). Nothing on the setpoint path
     awaits the broker. systemd's READY=1 goes out once the link is up (in service
     mode once the ``mqtt`` task is started, never waiting for the broker);
@@ -183,6 +185,7 @@ async def run(options: RunOptions, shutdown: Awaitable[object]) -> RunResult:
             # On the loop itself: a blocked loop stops the pings (systemd WatchdogSec).
             background.append(root.create_task(watchdog_task(notifier), name="systemd-watchdog"))
             background.append(root.create_task(watch_shutdown(), name="shutdown"))
+            background.append(root.create_task(health_log_task(), name="health-log"))
             try:
                 if not service:
                     assert options.mission is not None

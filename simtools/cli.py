@@ -20,6 +20,7 @@ from companion.core.choices import COST_PROFILES, PLANNER_KINDS
 from companion.perception.cli import WEIGHTS_DIR
 from mission.model import MISSION_ALTITUDE_M
 from simtools.evaluation.choices import GATES, PRIORS, SEGMENTATIONS
+from simtools.soak_cli import add_soak_commands
 
 
 def default_worlds() -> list[Path]:
@@ -41,7 +42,7 @@ def _point(text: str) -> tuple[float, float]:
 
 
 def add_commands(sub: Any, groups: dict[str, Any]) -> None:
-    """Register ``demo``, ``plan``, ``train gate`` and ``eval gate``."""
+    """Register ``demo``, ``plan``, ``train gate``, ``eval gate`` and ``soak``."""
     demo = sub.add_parser("demo", help="fly a mission against the bundled mock vehicle")
     demo.add_argument("--mission", type=Path, default=None, help="mission YAML")
     demo.add_argument("--flavour", choices=["px4", "ardupilot"], default="px4")
@@ -113,6 +114,7 @@ def add_commands(sub: Any, groups: dict[str, Any]) -> None:
     egate.add_argument("--world", type=Path, action="append", default=None)
     egate.set_defaults(handler=_eval_gate)
     _add_eval_commands(groups["eval"])
+    add_soak_commands(sub)
 
 
 def _plan(args: argparse.Namespace) -> int:

@@ -56,6 +56,7 @@ _SERIAL_MODULES = (
     "tests/companion/test_cli_exit.py",
     "tests/companion/test_cli_exit_arducopter.py",
     "tests/simtools/test_arducopter_flights.py",
+    "tests/simtools/test_soak.py",
 )
 
 

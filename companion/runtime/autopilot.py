@@ -32,6 +32,10 @@ log = logging.getLogger(__name__)
 _MAV_CMD_DO_SET_MODE = 176
 _ARDUCOPTER_BRAKE = 17
 _ARDUCOPTER_LOITER = 5
+# MAVSDK's names of the modes in which its arm() first switches ArduCopter to "hold",
+# which is BRAKE, where ArduCopter refuses to arm (Mode::allows_arming): LAND and RTL,
+# where a landing (end action land, rtl) leaves it, and AUTO.
+_ARDUCOPTER_ARM_VIA_BRAKE = ("LAND", "RETURN_TO_LAUNCH", "MISSION")
 
 
 class Flavour(enum.StrEnum):
@@ -101,7 +105,28 @@ class Autopilot:
         return await self.link.telemetry.home()
 
     async def arm(self) -> None:
+        """Arm. ArduCopter is first put in LOITER where MAVSDK would put it in BRAKE
+        (see ``_ARDUCOPTER_ARM_VIA_BRAKE``): the next mission after a landing, found by
+        the service soak; the takeoff then goes to GUIDED as from the start."""
+        if self.flavour is Flavour.ARDUPILOT and await self._mode() in _ARDUCOPTER_ARM_VIA_BRAKE:
+            await self._ardupilot_mode(_ARDUCOPTER_LOITER, "loiter (to arm)")
+            # MAVSDK's arm() reads the mode of the last HEARTBEAT (1 Hz): wait for it.
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + 5.0
+            while loop.time() < deadline:
+                if await self._mode() not in _ARDUCOPTER_ARM_VIA_BRAKE:
+                    break
+                await asyncio.sleep(0.1)
         await self.link.call("arm", self.link.action.arm())
+
+    async def _mode(self) -> str | None:
+        """MAVSDK's name of the flight mode now; None: none within 2 s."""
+        try:
+            async with asyncio.timeout(2.0):
+                mode = await self.link.telemetry.flight_mode()
+        except TimeoutError:
+            return None
+        return str(getattr(mode, "name", mode))
 
     async def takeoff(self, altitude_m: float) -> None:
         action = self.link.action

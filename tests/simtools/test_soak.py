@@ -1,0 +1,119 @@
+"""The soak (issue 19, soak): its measures against hand-worked figures, and a short
+run of each soak, lockstep and service, that holds its threads, tasks and file
+descriptors (the full runs: ``companion soak lockstep|service``, docs/soak.md)."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+
+from simtools.soak import (
+    Sample,
+    Usage,
+    lockstep_soak,
+    summarise,
+    summary_lines,
+    table,
+    usage,
+    write_section,
+)
+from simtools.soak_service import service_soak
+
+
+def test_usage_sees_what_this_process_opens_starts_and_touches(tmp_path: Path) -> None:
+    before = usage()
+    files = [(tmp_path / f"f{k}").open("w") for k in range(3)]
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait, name="soak-test")
+    thread.start()
+    block = bytearray(64 * 1024 * 1024)  # zero pages: touched below, so resident
+    block[::4096] = b"x" * len(block[::4096])
+    try:
+        during = usage()
+    finally:
+        stop.set()
+        thread.join()
+        for f in files:
+            f.close()
+    assert during.fds == before.fds + 3
+    assert during.threads == before.threads + 1
+    assert during.rss_kib - before.rss_kib > 60 * 1024
+    del block
+
+
+def _s(wall_s: float, rss: int, threads: int, fds: int, tasks: int | None, cp: bool) -> Sample:
+    return Sample(wall_s, wall_s, 0, Usage(rss, threads, fds), tasks, cp)
+
+
+def test_the_summary_compares_the_checkpoints_after_the_warm_up() -> None:
+    samples = [
+        _s(0, 50_000, 5, 9, 10, True),  # in the warm-up: not compared
+        _s(5, 90_000, 9, 20, 30, False),  # not a checkpoint: not compared
+        _s(10, 100_000, 7, 12, 20, True),  # the baseline
+        _s(20, 104_000, 7, 12, 21, True),
+        _s(30, 104_900, 7, 12, 20, True),  # +4.9 %: met; tasks back to 20
+    ]
+    summary = summarise(samples, warm_up_s=10.0, clock="wall")
+    assert summary.baseline is samples[2] and summary.end is samples[4]
+    assert summary.checkpoints == 3
+    assert summary.rss.change_pct == pytest.approx(4.9)
+    assert summary.rss.peak == 104_900
+    assert summary.tasks is not None and summary.tasks.peak == 21
+    assert summary.rss_ok and summary.counts_ok and summary.passed
+    lines = summary_lines(summary)
+    assert any("+4.90 %" in line and ": met" in line for line in lines), lines
+
+    grown = [*samples, _s(40, 105_000, 7, 13, 20, True)]  # +5.0 % and one more fd
+    summary = summarise(grown, warm_up_s=10.0, clock="wall")
+    assert not summary.rss_ok and summary.fds.change == 1 and not summary.counts_ok
+    assert sum("NOT met" in line for line in summary_lines(summary)) == 3  # rss, fds, verdict
+    assert len(table(grown)) == 2 + len(grown)
+
+    with pytest.raises(ValueError, match="1 checkpoint"):
+        summarise(samples, warm_up_s=30.0, clock="wall")
+
+
+def test_a_section_is_replaced_and_the_rest_of_the_file_kept(tmp_path: Path) -> None:
+    path = tmp_path / "soak.md"
+    write_section(path, "lockstep", ["one"])
+    write_section(path, "service", ["two"])
+    write_section(path, "lockstep", ["three", "four"])
+    text = path.read_text()
+    assert text.startswith("# Soak runs\n")
+    assert "one" not in text and text.count("<!-- soak:lockstep -->") == 1
+    assert text.index("three\nfour") < text.index("two")
+
+
+@pytest.mark.slow
+def test_lockstep_flights_back_to_back_hold_threads_and_descriptors() -> None:
+    lines: list[str] = []
+    samples = lockstep_soak(0.03, log=lines.append)  # Baxall, then Singapore to 108 s
+    assert [s.missions for s in samples] == [0, 1, 2] and len(lines) == 3
+    assert samples[-1].flight_s == pytest.approx(108.0, abs=0.2)
+    summary = summarise(samples, warm_up_s=samples[1].flight_s)
+    assert summary.threads.change == 0 and summary.fds.change == 0, lines
+    assert summary.tasks is None  # no event loop
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+async def test_the_service_flies_missions_in_a_row_holding_threads_tasks_and_fds(
+    tmp_path: Path,
+) -> None:
+    lines: list[str] = []
+    # Short hops low down (a landing from 15 m takes 33 s): the second one arms after
+    # the first one's landing, which ArduCopter refused through MAVSDK (LAND -> BRAKE).
+    result = await service_soak(
+        5.0, tmp_path, hop_m=12.0, altitude_m=5.0, max_missions=2, log=lines.append
+    )
+    assert [(o.upload_rc, o.watch_rc) for o in result.outcomes] == [(0, 0), (0, 0)], lines
+    assert result.companion_rc == 0, result.companion_log.read_text()[-3000:]
+    checkpoints = [s for s in result.samples if s.checkpoint]
+    assert [s.missions for s in checkpoints] == [0, 1, 2]
+    assert all(s.tasks is not None and s.tasks > 0 for s in checkpoints), lines
+    # After the first mission (its warm-up) nothing more is held.
+    summary = summarise(result.samples, warm_up_s=checkpoints[1].wall_s, clock="wall")
+    assert summary.tasks is not None and summary.tasks.change == 0, lines
+    assert summary.threads.change == 0 and summary.fds.change == 0, lines
