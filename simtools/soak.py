@@ -29,6 +29,9 @@ from pathlib import Path
 
 RSS_GROWTH_TARGET_PCT = 5.0
 """Largest growth of resident memory after the warm-up, per cent of its value then."""
+EXECUTOR_CAP = min(32, (os.cpu_count() or 1) + 4)
+"""The default executor's most threads (:class:`concurrent.futures.ThreadPoolExecutor`'s
+default on this machine)."""
 WARM_UP_SHARE = 0.1
 """The first tenth of a soak (flight time or wall time) is its warm-up: the first
 checkpoint at or after it is the baseline."""
@@ -67,7 +70,10 @@ class Sample:
     seconds flown so far (simulated in lockstep, real in the service); ``missions``:
     flights finished; ``tasks``: asyncio tasks (None: no event loop, or none reported
     yet); ``checkpoint``: taken between flights (what the summary compares);
-    ``note``: what was just flown."""
+    ``note``: what was just flown; ``pool_threads``: how many of the threads are the
+    event loop's default executor's (None: not known), a pool that grows on demand up
+    to :data:`EXECUTOR_CAP`.
+    """
 
     wall_s: float
     flight_s: float
@@ -76,6 +82,12 @@ class Sample:
     tasks: int | None
     checkpoint: bool
     note: str = ""
+    pool_threads: int | None = None
+
+    @property
+    def own_threads(self) -> int:
+        """The threads less the default executor's (all of them where that is unknown)."""
+        return self.usage.threads - (self.pool_threads or 0)
 
 
 @dataclass(frozen=True)
@@ -102,8 +114,10 @@ class Growth:
 @dataclass(frozen=True)
 class Summary:
     """The checkpoints after the warm-up against the targets. ``tasks`` None: the
-    process has no event loop. ``passed``: RSS at the end grew less than the target
-    over the baseline, threads, tasks and descriptors at the end are not above it."""
+    process has no event loop. ``threads``: less the default executor's (``pool``,
+    None where not known), which may grow up to :data:`EXECUTOR_CAP`. ``passed``: RSS
+    at the end grew less than the target over the baseline, threads, tasks and
+    descriptors at the end are not above it, the pool within its cap."""
 
     baseline: Sample
     end: Sample
@@ -112,6 +126,7 @@ class Summary:
     threads: Growth
     fds: Growth
     tasks: Growth | None
+    pool: Growth | None = None
 
     @property
     def rss_ok(self) -> bool:
@@ -120,7 +135,7 @@ class Summary:
     @property
     def counts_ok(self) -> bool:
         grown = [g.change > 0 for g in (self.threads, self.fds, self.tasks) if g is not None]
-        return not any(grown)
+        return not any(grown) and (self.pool is None or self.pool.peak <= EXECUTOR_CAP)
 
     @property
     def passed(self) -> bool:
@@ -146,14 +161,16 @@ def summarise(samples: Sequence[Sample], warm_up_s: float, clock: str = "flight"
             f"({len(points)} in all): too short a run to judge"
         )
     tasks = [s.tasks for s in after]
+    pools = [s.pool_threads for s in after]
     return Summary(
         after[0],
         after[-1],
         len(after),
         _growth([s.usage.rss_kib for s in after]),
-        _growth([s.usage.threads for s in after]),
+        _growth([s.own_threads for s in after]),
         _growth([s.usage.fds for s in after]),
         None if any(t is None for t in tasks) else _growth([t for t in tasks if t is not None]),
+        None if any(p is None for p in pools) else _growth([p for p in pools if p is not None]),
     )
 
 
@@ -166,15 +183,16 @@ def _hms(seconds: float) -> str:
 def table(samples: Sequence[Sample]) -> list[str]:
     """A markdown table of the samples (checkpoints marked ``*``)."""
     lines = [
-        "| wall | flight | missions | RSS MiB | threads | tasks | fds | |",
+        "| wall | flight | missions | RSS MiB | threads (pool) | tasks | fds | |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for s in samples:
         u = s.usage
         tasks = "-" if s.tasks is None else str(s.tasks)
+        pool = "" if s.pool_threads is None else f" ({s.pool_threads})"
         lines.append(
             f"| {_hms(s.wall_s)} | {_hms(s.flight_s)} | {s.missions} | {u.rss_kib / 1024:.1f} "
-            f"| {u.threads} | {tasks} | {u.fds} | {'*' if s.checkpoint else ''} {s.note} |"
+            f"| {u.threads}{pool} | {tasks} | {u.fds} | {'*' if s.checkpoint else ''} {s.note} |"
         )
     return lines
 
@@ -192,7 +210,14 @@ def summary_lines(summary: Summary) -> list[str]:
             f"target no growth: {verdict}"
         )
 
-    rss = summary.rss
+    rss, pool = summary.rss, summary.pool
+    pool_lines = []
+    if pool is not None:
+        pool_lines = [
+            f"- the event loop's default executor (`asyncio.to_thread`): {pool.baseline:.0f} "
+            f"-> {pool.end:.0f} threads (largest {pool.peak:.0f}); target within its cap of "
+            f"{EXECUTOR_CAP}: {'met' if pool.peak <= EXECUTOR_CAP else 'NOT met'}"
+        ]
     return [
         f"Baseline: the checkpoint at flight {_hms(b.flight_s)} (wall {_hms(b.wall_s)}, "
         f"{b.missions} flights, after the warm-up); end: flight {_hms(e.flight_s)} "
@@ -201,7 +226,8 @@ def summary_lines(summary: Summary) -> list[str]:
         f"- RSS: {rss.baseline / 1024:.1f} -> {rss.end / 1024:.1f} MiB ({rss.change_pct:+.2f} %; "
         f"largest {rss.peak / 1024:.1f} MiB, {rss.peak_pct:+.2f} %); target growth "
         f"< {RSS_GROWTH_TARGET_PCT:g} %: {'met' if summary.rss_ok else 'NOT met'}",
-        count("threads", summary.threads),
+        count("threads" if pool is None else "threads less the executor's", summary.threads),
+        *pool_lines,
         count("asyncio tasks", summary.tasks),
         count("open fds", summary.fds),
         f"- verdict: {'all targets met' if summary.passed else 'a target NOT met'}",
@@ -300,6 +326,7 @@ def log_sample(s: Sample, log: Log) -> None:
 
 
 __all__ = [
+    "EXECUTOR_CAP",
     "LOCKSTEP_PLANNERS",
     "LOCKSTEP_SITES",
     "RSS_GROWTH_TARGET_PCT",

@@ -96,7 +96,8 @@ class _HealthLog:
     path: Path
     offset: int = 0
     lines: int = 0
-    latest: int | None = None  # asyncio tasks in the newest health line
+    tasks: int | None = None  # asyncio tasks in the newest health line
+    pool: int | None = None  # the default executor's threads in it
     _rest: str = field(default="", repr=False)
 
     def read(self) -> None:
@@ -110,7 +111,7 @@ class _HealthLog:
             parsed = parse_health_line(line)
             if parsed is not None:
                 self.lines += 1
-                self.latest = parsed[0]
+                self.tasks, _, self.pool = parsed
 
 
 @dataclass(frozen=True)
@@ -236,9 +237,10 @@ async def service_soak(
                 progress.flight_s(now),
                 progress.missions,
                 got,
-                health.latest,
+                health.tasks,
                 checkpoint,
                 progress.note,
+                health.pool,
             )
             samples.append(s)
             log_sample(s, log)

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from simtools.soak import (
+    EXECUTOR_CAP,
     Sample,
     Usage,
     lockstep_soak,
@@ -74,6 +75,18 @@ def test_the_summary_compares_the_checkpoints_after_the_warm_up() -> None:
     with pytest.raises(ValueError, match="1 checkpoint"):
         summarise(samples, warm_up_s=30.0, clock="wall")
 
+    # Threads judged less the default executor's pool, which may fill up to its cap.
+    def pooled(wall_s: float, threads: int, pool: int) -> Sample:
+        return Sample(wall_s, wall_s, 0, Usage(100, threads, 9), 5, True, "", pool)
+
+    filling = summarise([pooled(0, 10, 1), pooled(1, 12, 3)], warm_up_s=0.0, clock="wall")
+    assert filling.threads.change == 0 and filling.pool is not None and filling.pool.end == 3
+    assert filling.counts_ok
+    leaking = summarise([pooled(0, 10, 1), pooled(1, 12, 2)], warm_up_s=0.0, clock="wall")
+    assert leaking.threads.change == 1 and not leaking.counts_ok
+    over = summarise([pooled(0, 10, 1), pooled(1, 9 + EXECUTOR_CAP + 1, EXECUTOR_CAP + 1)], 0.0)
+    assert over.threads.change == 0 and not over.counts_ok
+
 
 def test_a_section_is_replaced_and_the_rest_of_the_file_kept(tmp_path: Path) -> None:
     path = tmp_path / "soak.md"
@@ -113,7 +126,9 @@ async def test_the_service_flies_missions_in_a_row_holding_threads_tasks_and_fds
     checkpoints = [s for s in result.samples if s.checkpoint]
     assert [s.missions for s in checkpoints] == [0, 1, 2]
     assert all(s.tasks is not None and s.tasks > 0 for s in checkpoints), lines
-    # After the first mission (its warm-up) nothing more is held.
+    # After the first mission (its warm-up) nothing more is held: the threads less the
+    # default executor's (which may fill up to its cap), the tasks, the descriptors.
     summary = summarise(result.samples, warm_up_s=checkpoints[1].wall_s, clock="wall")
     assert summary.tasks is not None and summary.tasks.change == 0, lines
     assert summary.threads.change == 0 and summary.fds.change == 0, lines
+    assert summary.pool is not None and summary.pool.peak <= EXECUTOR_CAP, lines

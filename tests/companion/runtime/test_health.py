@@ -11,15 +11,20 @@ import pytest
 from companion.runtime.health import health_line, health_log_task, parse_health_line
 
 
-async def test_the_line_counts_the_loops_tasks_and_the_threads() -> None:
-    tasks0, threads0 = parse_health_line(health_line()) or (-1, -1)
+async def test_the_line_counts_the_loops_tasks_the_threads_and_the_pools() -> None:
+    tasks0, threads0, pool0 = parse_health_line(health_line()) or (-1, -1, -1)
     assert tasks0 == len(asyncio.all_tasks()) and threads0 == threading.active_count()
     stop = asyncio.Event()
     waiting = [asyncio.create_task(stop.wait(), name=f"w{k}") for k in range(3)]
     await asyncio.sleep(0)
-    assert parse_health_line(health_line()) == (tasks0 + 3, threads0)
+    assert parse_health_line(health_line()) == (tasks0 + 3, threads0, pool0)
     stop.set()
     await asyncio.gather(*waiting)
+    # Two jobs at once in the default executor: two more of its threads, which stay.
+    both = threading.Barrier(2)
+    await asyncio.gather(asyncio.to_thread(both.wait), asyncio.to_thread(both.wait))
+    grown = max(2, pool0)
+    assert parse_health_line(health_line()) == (tasks0, threads0 + grown - pool0, grown)
     assert parse_health_line("2026-12-21 INFO companion.runtime.health: no line") is None
 
 
