@@ -110,7 +110,9 @@ def _lockstep(args: argparse.Namespace) -> int:
         f"(10 % of it, and at least every site with every planner once).",
     ]
     ok = _report(
-        "Lockstep: two flight-hours" if args.flight_hours == 2.0 else "Lockstep",
+        "Lockstep: two flight-hours"
+        if args.flight_hours == 2.0
+        else f"Lockstep-{args.flight_hours:g}h: {args.flight_hours:g} flight-hours",
         intro,
         samples,
         lockstep_warm_up_s(samples),
@@ -144,7 +146,9 @@ def _service(args: argparse.Namespace) -> int:
         f"{100 * WARM_UP_SHARE:g} % of the wall time.",
     ]
     ok = _report(
-        "Service: ten minutes" if args.minutes == 10.0 else "Service",
+        "Service: ten minutes"
+        if args.minutes == 10.0
+        else f"Service-{args.minutes:g}min: {args.minutes:g} minutes",
         intro,
         result.samples,
         WARM_UP_SHARE * 60.0 * args.minutes,

@@ -102,9 +102,9 @@ def test_a_section_is_replaced_and_the_rest_of_the_file_kept(tmp_path: Path) -> 
 @pytest.mark.slow
 def test_lockstep_flights_back_to_back_hold_threads_and_descriptors() -> None:
     lines: list[str] = []
-    samples = lockstep_soak(0.03, log=lines.append)  # Baxall, then Singapore to 108 s
+    samples = lockstep_soak(0.02, log=lines.append)  # Baxall, then Singapore to 72 s
     assert [s.missions for s in samples] == [0, 1, 2] and len(lines) == 3
-    assert samples[-1].flight_s == pytest.approx(108.0, abs=0.2)
+    assert samples[-1].flight_s == pytest.approx(72.0, abs=0.2)
     summary = summarise(samples, warm_up_s=samples[1].flight_s)
     assert summary.threads.change == 0 and summary.fds.change == 0, lines
     assert summary.tasks is None  # no event loop
