@@ -42,6 +42,8 @@ from simtools.soak import Log, Sample, log_sample, usage
 VEHICLE = "soak"
 FENCE = [[-8.0, -8.0], [-8.0, 75.0], [75.0, 75.0], [75.0, -8.0]]
 NO_FLY = [[26.0, 24.0], [26.0, 36.0], [34.0, 36.0], [34.0, 24.0]]
+SOAK_BATTERY_MAH = 100_000.0
+"""The mock's battery capacity, mAh (``BATT_CAPACITY``)."""
 MISSION_TIMEOUT_S = 300.0
 """A mission that has not ended this long after its upload ends the soak."""
 
@@ -202,7 +204,10 @@ async def service_soak(
     broker_args = ("--vehicle", VEHICLE)
     tools_log = workdir / "operator.log"
     vehicle_port, camera_port = free_port(), free_port(socket.SOCK_STREAM)
-    mock_extra = ("--estimator-ready-s", "2", *mock_camera_args(CameraConfig()))
+    # A battery 20 times the default: with 5000 mAh the start is refused (battery too
+    # low) after about 16 missions, 14 min of flight (a 20 min soak saw it).
+    battery = ("--param", f"BATT_CAPACITY={SOAK_BATTERY_MAH:g}")
+    mock_extra = ("--estimator-ready-s", "2", *battery, *mock_camera_args(CameraConfig()))
     samples: list[Sample] = []
     outcomes: list[Outcome] = []
     progress = _Progress()
