@@ -283,7 +283,9 @@ def lockstep_soak(
     samples = [Sample(0.0, 0.0, 0, usage(), None, True, "loaded")]
     log_sample(samples[-1], log)
     for k in itertools.count():
-        if flown_s >= target_s:
+        # Not a flight of under a second: the planner's first cycle is at 0 s, so a
+        # flight capped at less than a cycle adds no time (and the soak would not end).
+        if target_s - flown_s < 1.0:
             break
         site = sites[k % len(sites)]
         planner = LOCKSTEP_PLANNERS[k % len(LOCKSTEP_PLANNERS)]
@@ -298,6 +300,8 @@ def lockstep_soak(
         )
         result = fly(site.world, setup, models)
         flown_s += float(result.times_s[-1]) if len(result.times_s) else 0.0
+        if flown_s == samples[-1].flight_s:
+            raise RuntimeError(f"soak: flight {k} ({site.name}, {planner}) flew no time")
         note = f"{site.name} {planner} seed {k}: {'reached' if result.reached else 'not reached'}"
         samples.append(Sample(time.monotonic() - wall0, flown_s, k + 1, usage(), None, True, note))
         log_sample(samples[-1], log)
