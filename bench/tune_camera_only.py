@@ -8,7 +8,8 @@ the map and camera settings, and prints the avoided share per world and its
 mean. A variant is ``name:key=value,key=value`` with keys ``tilt_deg``,
 ``prior_weight``, ``unseen`` (``seen-mean``/``prior``), ``seen_cells``,
 ``altitude_m``, ``view`` (the view critic's weight), ``disc`` (the exposure
-discount, 1/s).
+discount, 1/s), ``k`` (the global planner's cost weight), ``margin`` (its cost
+margin, metres).
 
     python bench/tune_camera_only.py --worlds 8 --size-m 120 \
         base:tilt_deg=0,unseen=prior mean:tilt_deg=0 tilt30:tilt_deg=30
@@ -67,6 +68,12 @@ def apply(keys: dict[str, str], models: Any) -> tuple[Any, dict[str, Any]]:
         if "view" in keys:
             weights = replace(cfg.local.critic_weights, view=float(keys["view"]))
             cfg = replace(cfg, dwa=replace(cfg.dwa, weights=weights))
+        if "k" in keys:
+            glob = replace(cfg.global_planner, cost_weight=float(keys["k"]))
+            cfg = replace(cfg, global_planner=glob)
+        if "margin" in keys:
+            glob = replace(cfg.global_planner, cost_margin_m=float(keys["margin"]))
+            cfg = replace(cfg, global_planner=glob)
         if "disc" in keys:
             disc = float(keys["disc"])
             cfg = replace(cfg, dwa=replace(cfg.dwa, discount_per_s=disc), field_discount_per_s=disc)

@@ -22,6 +22,7 @@ from simtools.evaluation.metrics import pareto_front
 from simtools.evaluation.second_flight import (
     FIRST_GROUP,
     PRIOR_SAVED,
+    SECOND_TARGET,
     save_maps,
     second_flight_section,
     second_flights,
@@ -158,6 +159,7 @@ class AllOptions:
     random: int = 30
     random_size_m: float = 80.0
     max_time_s: float = 300.0
+    random_none: int = 20
 
 
 PRIOR_SITE = (
@@ -385,15 +387,19 @@ def benchmarks(
     prov: Provenance,
     seeds: str,
     more: Sequence[str] = (),
+    title: str = "learned segmentation and gate, site prior = the world's true labels",
+    min_random: int = 30,
+    prior: str = PRIOR_SITE,
 ) -> list[str]:
     """The issue's benchmarks, seed-determined ones only (speed is in the wall-clock part);
-    ``more``: further rows of the table (e.g. :func:`online.benchmark_lines`)."""
+    ``more``: further rows of the table (e.g. :func:`online.benchmark_lines`); ``title``
+    says what the flights had; ``min_random``: the random worlds the mean needs."""
 
     def of(world: str, planner: str) -> list[Row]:
         return [r for r in main if r.site.name == world and r.result.setup.planner == planner]
 
     lines = [
-        "## Benchmarks (learned segmentation and gate, site prior = the world's true labels)",
+        f"## Benchmarks ({title})",
         "",
         "| benchmark | target | measured (mean [min, max] over seeds) | reference | met |",
         "|---|---|---|---|---|",
@@ -415,9 +421,10 @@ def benchmarks(
     bound_r = statistics.fmean(r.site.bound.unreliable_m for r in hr) if hr else math.nan
     lines.append(
         f"| hierarchical avoided share, mean over the {len(rh)} of {len(hr)} random worlds "
-        f"with something avoidable | >= 0.50 over >= 30 | {_fmt(mean_r)} (pooled over all: "
-        f"{_fmt(pooled_share(hr))}) | dwa {_fmt(dwa_r, 1)} m, bound {_fmt(bound_r, 1)} m "
-        f"(means over the worlds) | {'yes' if mean_r >= 0.5 and len(rh) >= 30 else 'no'} |"
+        f"with something avoidable | >= 0.50 over >= {min_random} | {_fmt(mean_r)} "
+        f"(pooled over all: {_fmt(pooled_share(hr))}) | dwa {_fmt(dwa_r, 1)} m, bound "
+        f"{_fmt(bound_r, 1)} m (means over the worlds) "
+        f"| {'yes' if mean_r >= 0.5 and len(rh) >= min_random else 'no'} |"
     )
     every = [*main, *rnd]
     n = len(every)
@@ -449,9 +456,30 @@ def benchmarks(
         "| lockstep speed, learned segmentation | >= 10x real time | in the wall-clock "
         "section at the end (not seed-determined) | | |",
         "",
-        prov.line(seeds, PRIOR_SITE, "random worlds seed 0"),
+        prov.line(seeds, prior, "random worlds seed 0"),
         "",
     ]
+    return lines
+
+
+def second_benchmark_lines(second: Sequence[Row]) -> list[str]:
+    """The camera-only benchmarks' rows for the second flight from the first one's saved
+    map: hierarchical's avoided share per world, against the issue's 0.8."""
+    lines = []
+    for world in dict.fromkeys(r.site.name for r in second):
+        hier = [
+            r.avoided
+            for r in second
+            if r.site.name == world and r.result.setup.planner == "hierarchical"
+        ]
+        if not hier:
+            continue
+        met = statistics.fmean(hier) >= SECOND_TARGET
+        lines.append(
+            f"| hierarchical avoided share, second flight from the first one's saved map, "
+            f"{world} | >= {SECOND_TARGET:g} | {spread(hier, 2)} | against the second dwa flight "
+            f"| {'yes' if met else 'no'} |"
+        )
     return lines
 
 
@@ -466,6 +494,7 @@ class AllFlights:
     random: list[Row]
     second: list[Row] = field(default_factory=list)
     online: list[Row] = field(default_factory=list)
+    random_none: list[Row] = field(default_factory=list)
 
     @property
     def every(self) -> list[Row]:
@@ -477,6 +506,7 @@ class AllFlights:
             *self.random,
             *self.second,
             *self.online,
+            *self.random_none,
         ]
 
     @property
@@ -549,7 +579,10 @@ def fly_all(o: AllOptions, models: Models, log: Log = print) -> AllFlights:
     )
     rnd_sites = [random_site(i, o.random_size_m) for i in range(o.random)]
     rnd = fly_group("random", rnd_sites, [*setups(planner="dwa"), *setups()], models, log)
-    return AllFlights(main, no_prior, gate, ablations, rnd, second, reference)
+    # Camera only: the same random worlds, the first ``random_none`` of them, no prior.
+    none = [*setups(planner="dwa", prior="none"), *setups(prior="none")]
+    rnd_none = fly_group("random-none", rnd_sites[: o.random_none], none, models, log)
+    return AllFlights(main, no_prior, gate, ablations, rnd, second, reference, rnd_none)
 
 
 AVOIDED_NOTE = (
@@ -613,7 +646,17 @@ def seeded_markdown(
         *segmentation_section(DEFAULT_WORLDS),
         *gate_section,
         *gate_flight_section(f.gate_rows, prov),
-        *benchmarks(f.main, f.random, prov, seeds, online.benchmark_lines(f.no_prior, f.online)),
+        *benchmarks(f.main, f.random, prov, seeds),
+        *benchmarks(
+            f.no_prior,
+            f.random_none,
+            prov,
+            "0",
+            [*online.benchmark_lines(f.no_prior, f.online), *second_benchmark_lines(f.second)],
+            "camera only: learned segmentation and gate, no prior, the app's settings",
+            20,
+            PRIOR_NONE,
+        ),
         "## Flights on the default worlds (site prior: the world's true labels)",
         "",
         AVOIDED_NOTE + " The paper's Table 2 rows are its own shorter flights in Unity.",
@@ -659,6 +702,18 @@ def seeded_markdown(
         "",
         prov.line("0", PRIOR_SITE, "bootstrap seed 0"),
         "",
+    ]
+    if f.random_none:
+        n_none = len(dict.fromkeys(r.site.name for r in f.random_none))
+        md += [
+            f"## The first {n_none} of those random worlds, camera only (no prior)",
+            "",
+            *random_table(f.random_none),
+            "",
+            prov.line("0", PRIOR_NONE, "bootstrap seed 0"),
+            "",
+        ]
+    md += [
         "## Ablations (dwa reference: the main dwa flight of seed 0)",
         "",
         "| world | variant | flight m | unreliable m | avoided | reached (planner) "
