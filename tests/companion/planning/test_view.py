@@ -41,3 +41,25 @@ def test_only_the_route_points_on_unseen_cells_are_kept() -> None:
     assert unseen_points(pmap, pts).tolist() == [[7.5, 2.5]]
     labels = PlanningMap(grid, z, z.astype(bool), z, 0.0, None)
     assert len(unseen_points(labels, pts)) == 0
+
+
+def test_the_critic_prefers_the_rollout_that_shows_the_unseen_route() -> None:
+    from companion.planning.critics import CriticInputs, view
+    from companion.planning.dwa import rollout
+    from companion.planning.dwa_types import DwaConfig, DwaState
+
+    cfg = DwaConfig(view=ViewConfig(near_m=2.0, far_m=30.0, half_angle_rad=math.radians(30)))
+    state = DwaState(0.0, 0.0, 0.0, 2.0, 0.0)
+    # Three rollouts: straight north, turning left (west), turning right (east).
+    w = np.array([0.0, -0.25, 0.25])  # 3 s at 0.25 rad/s: 43 degrees either way
+    rolls = rollout(state, np.full(3, 2.0), w, cfg)
+    # The route's unseen stretch lies north-east of the vehicle, 20 m out.
+    unseen = np.array([[14.0, 14.0], [16.0, 16.0], [18.0, 18.0]])
+    z = np.zeros((3, cfg.horizon_steps), np.float32)
+    inp = CriticInputs(state, (20.0, 20.0), (20.0, 20.0), None, z, z, 10.0, 0.0, None, unseen)
+    score = view(rolls, inp, cfg)
+    # Turning right (toward it) ends facing it (9 degrees off from the rollout's end):
+    # all of it in view, 0; straight on it is 60 degrees off and turning left more: 1.
+    assert score.tolist() == [1.0, 1.0, 0.0]
+    empty = CriticInputs(state, (20.0, 20.0), (20.0, 20.0), None, z, z, 10.0, 0.0, None, None)
+    assert view(rolls, empty, cfg).tolist() == [0.0, 0.0, 0.0]

@@ -263,7 +263,7 @@ def test_camera_model_converts_degrees_to_radians_once() -> None:
 def test_default_camera_model_is_70_degrees() -> None:
     model = AppConfig().camera.model()
     assert model.hfov_rad == pytest.approx(math.radians(70.0))
-    assert model.mount_pitch_rad == 0.0
+    assert model.mount_pitch_rad == pytest.approx(math.radians(40.0))  # tilted forward
 
 
 def test_camera_model_refuses_a_bad_field_of_view() -> None:

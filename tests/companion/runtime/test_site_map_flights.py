@@ -45,7 +45,10 @@ async def test_a_second_mission_over_a_site_starts_from_what_the_first_saw(
     ii, jj = np.nonzero(final.cmap.weight > 0)
     n, e = g.centre(ii, jj)
     far = np.min(np.hypot(n[:, None] - track[None, :, 0], e[:, None] - track[None, :, 1]), axis=1)
-    assert far.max() < 40.0  # nothing far from where it flew (footprint ~ 20 x 15 m at 15 m)
+    # Nothing far from where it flew: at 15 m the 40-degree camera's footprint reaches
+    # 15 tan(40 + 27.6) = 36 m ahead, its far corners about 46 m off (28 m aside; half
+    # the 55-degree vertical field is 27.6), a few metres more pitched nose-down.
+    assert far.max() < 55.0
     first_site = load_site_map(site_path)
     assert first_site.header.flights == 1
 
