@@ -25,6 +25,7 @@ complete chunk.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import logging
@@ -43,6 +44,7 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from companion.errors import ConfigError
 from companion.runtime.log_channels import (
     CHANNELS,
     SCHEMAS,
@@ -128,15 +130,23 @@ class FlightLog:
         return self._error
 
     def open(self) -> FlightLog:
-        """Create the file, register every channel and start the writer thread."""
+        """Create the file, register every channel and start the writer thread. A log
+        that cannot be created or written raises :class:`ConfigError` (``log``), before
+        anything flies: the operator's one-line error, not a traceback."""
         with self._lock:
             if self._state != "new":
                 raise RuntimeError(f"flight log {self.path} already {self._state}")
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = self.path.open("wb")
-            writer = cast(_McapWriter, Writer(self._file, compression=CompressionType.ZSTD))
-            writer.start(profile="", library="semantic-companion flightlog")
-            self._file.flush()  # from now on the file reads as MCAP, even after a crash
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._file = self.path.open("wb")
+                writer = cast(_McapWriter, Writer(self._file, compression=CompressionType.ZSTD))
+                writer.start(profile="", library="semantic-companion flightlog")
+                self._file.flush()  # from now on the file reads as MCAP, even after a crash
+            except OSError as exc:
+                if self._file is not None:
+                    with contextlib.suppress(OSError):
+                        self._file.close()
+                raise ConfigError("log", f"cannot write the flight log {self.path}: {exc}") from exc
             writer.add_metadata("companion.flightlog", {"format_version": FORMAT_VERSION})
             for channel, schema in SCHEMAS.items():
                 schema_id = writer.register_schema(

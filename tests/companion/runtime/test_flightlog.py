@@ -436,3 +436,13 @@ def test_a_log_that_cannot_grow_is_reported_not_raised_over_the_flight(
     assert "lost" in caplog.text  # the context manager reported it, did not raise
     # Nothing escaped the writer thread (closing its stream fails too on a full disk).
     assert [str(e.exc_value) for e in escaped] == []
+
+
+def test_a_log_that_cannot_be_written_is_a_one_line_config_error() -> None:
+    # /dev/full: every write fails with ENOSPC (the fault matrix's log-dev-full row).
+    from companion.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        FlightLog("/dev/full").open()
+    assert info.value.field == "log"
+    assert "/dev/full" in info.value.reason and "No space left" in info.value.reason
