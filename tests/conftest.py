@@ -40,7 +40,8 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
 
 
 # Flights that run the whole pipeline (segmentation in the loop, real-time setpoint
-# deadlines of 100 ms) and the CPU-bound simulations are marked `serial`:
+# deadlines of 100 ms) are marked `serial` (the lockstep and offline simulations, which
+# hold no deadline, run on the workers: CI stays under 30 min on two cores):
 # scripts/test.sh runs everything else on two pytest-xdist workers first, then
 # these alone, one at a time, so that nothing else competes for this 2-core
 # machine while a flight holds its deadlines (on two workers a broker-outage
@@ -50,8 +51,6 @@ _SERIAL_MODULES = (
     "tests/companion/runtime/test_flights.py",
     "tests/companion/runtime/test_link_fuzz_flight.py",
     "tests/companion/mqtt/test_service_flight.py",
-    "tests/simtools/test_eval_flights.py",
-    "tests/simtools/test_offline.py",
     "tests/simtools/test_relays.py",
     "tests/companion/test_cli_exit.py",
     "tests/companion/test_cli_exit_arducopter.py",

@@ -83,6 +83,18 @@ the tolerance is the estimate's error budget, so that the true end point lies wi
 the tolerance while the estimate is off by less than the other half (waypoints, which
 only hand over to the next target, count the whole tolerance)."""
 
+SETTLED_M_S = 0.3
+"""Slower than this (m/s, horizontal) the vehicle has come to rest: within the whole
+tolerance it then counts as arrived (it can get no closer: the goal by an obstacle)."""
+
+
+def goal_reached(distance_m: float, tolerance_m: float, speed_m_s: float) -> bool:
+    """The one arrival rule at the goal, the planner's and the mission runner's: within
+    ``ARRIVAL_SHARE`` of the tolerance, or within all of it at rest (metres, m/s)."""
+    if distance_m < tolerance_m * ARRIVAL_SHARE:
+        return True
+    return distance_m < tolerance_m and speed_m_s < SETTLED_M_S
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -292,7 +304,7 @@ def step(
         samples=samples,
         recovery=advance(rec, cycle, cfg),
     )
-    at_goal = math.dist(goal, here) < cfg.goal_tolerance_m * ARRIVAL_SHARE
+    at_goal = goal_reached(math.dist(goal, here), cfg.goal_tolerance_m, abs(v.speed_m_s))
     return PlannerOutput(
         new_state,
         decision,

@@ -25,7 +25,7 @@ import time
 from typing import Any
 
 from companion.errors import CompanionError
-from companion.planning.planner import ARRIVAL_SHARE
+from companion.planning.planner import goal_reached
 from companion.runtime.autopilot import BodyVelocity
 from companion.runtime.config import START_BATTERY_MARGIN_PCT, FailsafeConfig
 from companion.runtime.mission_types import Interrupt, MissionHost, Phase
@@ -258,16 +258,17 @@ class MissionRunner:
             self.target_ne_m = (target.north_m, target.east_m)
             last = i == len(self.mission.targets) - 1
             name = "goal" if last else f"waypoint {i}"
-            radius_m = self.mission.goal_tolerance_m * (ARRIVAL_SHARE if last else 1.0)
 
-            async def arrived(
-                t: tuple[float, float] = self.target_ne_m, radius_m: float = radius_m
-            ) -> bool:
+            async def arrived(t: tuple[float, float] = self.target_ne_m, last: bool = last) -> bool:
                 pose = host.poses.latest()
                 if pose is None:
                     return False
                 p = pose.pose_ned
-                return math.hypot(p.north_m - t[0], p.east_m - t[1]) < radius_m
+                distance_m = math.hypot(p.north_m - t[0], p.east_m - t[1])
+                tolerance_m = self.mission.goal_tolerance_m
+                if not last:
+                    return distance_m < tolerance_m  # a waypoint hands over at once
+                return goal_reached(distance_m, tolerance_m, math.hypot(pose.vn_m_s, pose.ve_m_s))
 
             await self._until(f"reach {name}", arrived, 1800.0)
             self.targets_done = i + 1

@@ -27,19 +27,23 @@ def test_usage_sees_what_this_process_opens_starts_and_touches(tmp_path: Path) -
     before = usage()
     files = [(tmp_path / f"f{k}").open("w") for k in range(3)]
     stop = threading.Event()
-    thread = threading.Thread(target=stop.wait, name="soak-test")
-    thread.start()
+    # Five threads: another thread of this process (a library's worker, an earlier
+    # test's) may end meanwhile, so the count is checked to within one.
+    threads = [threading.Thread(target=stop.wait, name=f"soak-test-{k}") for k in range(5)]
+    for thread in threads:
+        thread.start()
     block = bytearray(64 * 1024 * 1024)  # zero pages: touched below, so resident
     block[::4096] = b"x" * len(block[::4096])
     try:
         during = usage()
     finally:
         stop.set()
-        thread.join()
+        for thread in threads:
+            thread.join()
         for f in files:
             f.close()
     assert during.fds == before.fds + 3
-    assert during.threads == before.threads + 1
+    assert before.threads + 4 <= during.threads <= before.threads + 6
     assert during.rss_kib - before.rss_kib > 60 * 1024
     del block
 
