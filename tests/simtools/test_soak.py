@@ -4,7 +4,9 @@ descriptors (the full runs: ``companion soak lockstep|service``, docs/soak.md)."
 
 from __future__ import annotations
 
-import threading
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -17,35 +19,41 @@ from simtools.soak import (
     summarise,
     summary_lines,
     table,
-    usage,
     write_section,
 )
 from simtools.soak_service import service_soak
 
+_USAGE_PROBE = """
+import json, sys, tempfile, threading
+from pathlib import Path
+from simtools.soak import usage
+before = usage()
+tmp = Path(tempfile.mkdtemp())
+files = [(tmp / f"f{k}").open("w") for k in range(3)]
+stop = threading.Event()
+threads = [threading.Thread(target=stop.wait) for _ in range(5)]
+for t in threads:
+    t.start()
+block = bytearray(64 * 1024 * 1024)  # zero pages: touched below, so resident
+block[::4096] = b"x" * len(block[::4096])
+during = usage()
+stop.set()
+for t in threads:
+    t.join()
+print(json.dumps([before.fds, before.threads, before.rss_kib,
+                  during.fds, during.threads, during.rss_kib]))
+"""
 
-def test_usage_sees_what_this_process_opens_starts_and_touches(tmp_path: Path) -> None:
-    before = usage()
-    files = [(tmp_path / f"f{k}").open("w") for k in range(3)]
-    stop = threading.Event()
-    # Five threads: another thread of this process (a library's worker, an earlier
-    # test's) may end meanwhile, so the count is checked to within one.
-    threads = [threading.Thread(target=stop.wait, name=f"soak-test-{k}") for k in range(5)]
-    for thread in threads:
-        thread.start()
-    block = bytearray(64 * 1024 * 1024)  # zero pages: touched below, so resident
-    block[::4096] = b"x" * len(block[::4096])
-    try:
-        during = usage()
-    finally:
-        stop.set()
-        for thread in threads:
-            thread.join()
-        for f in files:
-            f.close()
-    assert during.fds == before.fds + 3
-    assert before.threads + 4 <= during.threads <= before.threads + 6
-    assert during.rss_kib - before.rss_kib > 60 * 1024
-    del block
+
+def test_usage_sees_what_this_process_opens_starts_and_touches() -> None:
+    # In a process of its own: in the test run's, other tests' threads come and go.
+    out = subprocess.run(
+        [sys.executable, "-c", _USAGE_PROBE], capture_output=True, text=True, check=True
+    )
+    fds0, threads0, rss0, fds1, threads1, rss1 = json.loads(out.stdout)
+    assert fds1 == fds0 + 3
+    assert threads1 == threads0 + 5
+    assert rss1 - rss0 > 60 * 1024
 
 
 def _s(wall_s: float, rss: int, threads: int, fds: int, tasks: int | None, cp: bool) -> Sample:
