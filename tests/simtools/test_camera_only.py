@@ -15,12 +15,12 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from companion.core.sitemap import DriftParams, World
-from companion.core.taxonomy import CLASSES, class_index
+from companion.core.sitemap import World
 from companion.perception.gate import GateWeights
 from companion.runtime.config import WEIGHTS_DIR, AppConfig
 from simtools.evaluation.lockstep import FlightResult, FlightSetup, GatePolicy, Models, fly
 from sitl_mock.estimation import ZeroError
+from tests.worlds import flat_world
 
 SIZE_M = 80.0
 BAND_M = (40.0, 46.0)  # north
@@ -29,33 +29,13 @@ START, GOAL = (10.0, 40.0), (72.0, 40.0)
 
 
 def band_world(gap: bool, mpp: float = 0.5) -> World:
-    n = round(SIZE_M / mpp)
-    north = SIZE_M - (np.arange(n) + 0.5) * mpp  # row 0 is the north edge
-    east = (np.arange(n) + 0.5) * mpp
-    water, grass = class_index("water"), class_index("grass")
-    labels = np.full((n, n), grass, np.uint8)
-    in_band = (north >= BAND_M[0]) & (north < BAND_M[1])
-    labels[in_band] = water
+    """Grass with the band of water across the route, a gap in it where ``gap``."""
+    n0, n1 = BAND_M
     if gap:
-        in_gap = (east >= GAP_M[0]) & (east < GAP_M[1])
-        labels[np.ix_(in_band, in_gap)] = grass
-    palette = np.array([c.rgb for c in CLASSES], np.uint8)
-    rng = np.random.default_rng(0)
-    ortho = np.clip(palette[labels] + rng.integers(-20, 20, (n, n, 3)), 0, 255).astype(np.uint8)
-    return World(
-        "band-gap" if gap else "band",
-        mpp,
-        51.0,
-        0.0,
-        0.0,
-        frozenset({water}),
-        1000.0,
-        0.0,
-        DriftParams(),
-        labels,
-        ortho,
-        np.zeros((n, n), np.float32),
-    )
+        water = (("water", n0, n1, 0.0, GAP_M[0]), ("water", n0, n1, GAP_M[1], SIZE_M))
+    else:
+        water = (("water", n0, n1, 0.0, SIZE_M),)
+    return flat_world(round(SIZE_M / mpp), mpp, patches=water)
 
 
 def no_network(_: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
