@@ -72,9 +72,9 @@ def seen_ahead_m(
     pn = north_m + np.cos(yaw)[..., None] * s
     pe = east_m + np.sin(yaw)[..., None] * s
     if pmap.seen is None:
-        known = sample(pmap.grid, np.ones(pmap.cost.shape, np.float32), pn, pe, 0.0) > 0.5
+        known = pmap.grid.cells(pn, pe)[2]  # on the map
     else:
-        known = sample(pmap.grid, pmap.seen.astype(np.float32), pn, pe, 0.0) > 0.5
+        known = sample(pmap.grid, pmap.seen, pn, pe, 0.0) > 0.5
     ends = ~(known | (s < cfg.blind_m))
     first = np.argmax(ends, axis=-1)
     distance = np.where(ends.any(axis=-1), s[first] - cfg.step_m / 2.0, cfg.range_m)

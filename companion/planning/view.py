@@ -75,7 +75,7 @@ def unseen_points(pmap: PlanningMap, points_ne_m: Array) -> Array:
     if pmap.seen is None or len(points_ne_m) == 0:
         return np.zeros((0, 2))
     n, e = points_ne_m[:, 0], points_ne_m[:, 1]
-    seen = sample(pmap.grid, pmap.seen.astype(np.float32), n, e, 1.0)
+    seen = sample(pmap.grid, pmap.seen, n, e, 1.0)
     return np.asarray(points_ne_m[seen < 0.5], dtype=np.float64)
 
 
