@@ -16,7 +16,10 @@ set +e
 # The whole-pipeline flights and CPU-bound simulations (marker `serial`, see
 # tests/conftest.py) then run alone, so that their 100 ms setpoint deadlines are
 # measured on a machine nothing else is competing for.
-.venv/bin/python -m pytest -n "${PYTEST_WORKERS:-2}" -m "not serial" --durations=10 "$@"
+# worksteal: a worker that runs out takes tests queued on the other (the flights are
+# minutes long, most tests are not).
+.venv/bin/python -m pytest -n "${PYTEST_WORKERS:-2}" --dist worksteal -m "not serial" \
+    --durations=10 "$@"
 rc_parallel=$?
 .venv/bin/python -m pytest -m serial --durations=10 "$@"
 rc_serial=$?

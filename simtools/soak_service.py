@@ -17,14 +17,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import re
 import signal
 import socket
 import sys
 import time
 from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from companion.mqtt.service import FLIGHT_CLOSED
 from companion.runtime.config import CameraConfig
 from companion.runtime.health import HEALTH_LOG_PERIOD_S, parse_health_line
 from simtools.arducopter_flight import companion_config
@@ -91,6 +93,13 @@ class _Progress:
         return self.flown_s + (0.0 if self.flying_since is None else now - self.flying_since)
 
 
+_CLOSED = re.compile(re.escape(FLIGHT_CLOSED).replace(re.escape("{mission_id}"), r"(\S+)"))
+
+SETTLE_S = 2.0
+"""Seconds a checkpoint waits after a flight is brought down: its worker threads were
+told to stop (``shutdown(wait=False)``) and finish the job they hold first."""
+
+
 @dataclass
 class _HealthLog:
     """The companion's log file, read on from where it was left: its health lines."""
@@ -100,6 +109,8 @@ class _HealthLog:
     lines: int = 0
     tasks: int | None = None  # asyncio tasks in the newest health line
     pool: int | None = None  # the default executor's threads in it
+    native: int | None = None  # all the process's threads, counted with the pool
+    closed: set[str] = field(default_factory=set)  # missions whose flight was brought down
     _rest: str = field(default="", repr=False)
 
     def read(self) -> None:
@@ -110,10 +121,17 @@ class _HealthLog:
         text = self._rest + data.decode(errors="replace")
         *whole, self._rest = text.split("\n")
         for line in whole:
+            closed = _CLOSED.search(line)
+            if closed is not None:
+                self.closed.add(closed[1])
             parsed = parse_health_line(line)
             if parsed is not None:
                 self.lines += 1
-                self.tasks, _, self.pool = parsed
+                self.tasks, self.pool, self.native = (
+                    parsed.tasks,
+                    parsed.pool_threads,
+                    parsed.native_threads,
+                )
 
 
 @dataclass(frozen=True)
@@ -237,6 +255,10 @@ async def service_soak(
             await asyncio.to_thread(health.read)
             now = time.monotonic()
             got = await asyncio.to_thread(usage, companion.pid)
+            if checkpoint and health.native is not None:
+                # The threads counted in the same instant as the pool: the pool grows on
+                # demand, and one started between the line and /proc is no leak.
+                got = replace(got, threads=health.native)
             s = Sample(
                 now - wall0,
                 progress.flight_s(now),
@@ -250,8 +272,16 @@ async def service_soak(
             samples.append(s)
             log_sample(s, log)
 
-        async def checkpoint() -> None:
-            """At the first health line after now (the service idle), a checkpoint."""
+        async def checkpoint(mission_id: str | None) -> None:
+            """At the first health line after now (the service idle), a checkpoint; after
+            ``mission_id``'s flight was brought down and :data:`SETTLE_S` more (None:
+            none flew)."""
+            if mission_id is not None:
+                async with asyncio.timeout(60.0):
+                    while mission_id not in health.closed:
+                        await asyncio.sleep(0.2)
+                        await asyncio.to_thread(health.read)
+                await asyncio.sleep(SETTLE_S)
             await asyncio.to_thread(health.read)
             before = health.lines
             async with asyncio.timeout(3.0 * HEALTH_LOG_PERIOD_S):
@@ -270,7 +300,7 @@ async def service_soak(
         if up != 0:
             raise RuntimeError(f"soak: the service sent no telemetry (watch exit {up})")
         progress.note = "up, idle"
-        await checkpoint()
+        await checkpoint(None)
         async with asyncio.TaskGroup() as tg:
             ticks = tg.create_task(sampler(), name="soak-sampler")
             deadline = wall0 + 60.0 * minutes
@@ -311,7 +341,7 @@ async def service_soak(
                 log(f"soak: {progress.note} after {outcome.duration_s:.1f} s")
                 if watch_rc not in (0, 4):
                     raise RuntimeError(f"soak: {progress.note} (see {workdir})")
-                await checkpoint()
+                await checkpoint(mission_id)
                 k += 1
             ticks.cancel()
     assert companion.returncode is not None

@@ -45,15 +45,16 @@ def wait_sync(ok: Callable[[], bool], timeout_s: float, what: str) -> None:
 # scripts/test.sh runs everything else on two pytest-xdist workers first, then
 # these alone, one at a time, so that nothing else competes for this 2-core
 # machine while a flight holds its deadlines (on two workers a broker-outage
-# flight saw a 177 ms setpoint gap that it never shows alone: 54-62 ms).
+# flight saw a 177 ms setpoint gap that it never shows alone: 54-62 ms). Flights that
+# check exit codes and outcomes only (tests/companion/test_cli_exit*.py) run on the
+# workers, as the site-map flights do. The soak stays here: it counts threads, and a
+# loaded machine starts its lazily made ones later.
 _SERIAL_MODULES = (
     "tests/simtools/test_demo.py",
     "tests/companion/runtime/test_flights.py",
     "tests/companion/runtime/test_link_fuzz_flight.py",
     "tests/companion/mqtt/test_service_flight.py",
     "tests/simtools/test_relays.py",
-    "tests/companion/test_cli_exit.py",
-    "tests/companion/test_cli_exit_arducopter.py",
     "tests/simtools/test_arducopter_flights.py",
     "tests/simtools/test_fault_matrix.py",
     "tests/simtools/test_soak.py",

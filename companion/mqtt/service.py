@@ -15,6 +15,7 @@ never on the runtime's Application: the process entry
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections import deque
@@ -29,7 +30,14 @@ from companion.runtime.run_types import RunOptions, RunResult
 from companion.runtime.telemetry import VehicleTelemetry
 from mission.model import Mission, MissionError, mission_digest
 
+log = logging.getLogger(__name__)
+
 Listener = Callable[[str, dict[str, Any]], None]
+
+FLIGHT_CLOSED = "service: flight {mission_id} closed, back to idle"
+"""Logged at INFO once a flight is brought down (its threads joined, its files
+closed), after its end went out to the operator: a reader of the log (``companion
+soak service``) knows from it that what is held from then on is the idle service's."""
 
 
 class ServedFlight(FlightHandle, Protocol):
@@ -238,6 +246,7 @@ async def serve(
                 pose = vehicle.poses.latest()
                 airborne = vehicle.armed and pose is not None and -pose.pose_ned.down_m > 1.0
                 control.ended(airborne)
+                log.info(FLIGHT_CLOSED.format(mission_id=start.loaded.mission_id))
             if shutdown.is_set():
                 return
 
@@ -268,4 +277,11 @@ async def serve(
     return last if last is not None else RunResult.idle()
 
 
-__all__ = ["event_forwarder", "serve", "status_of", "telemetry_of", "telemetry_task"]
+__all__ = [
+    "FLIGHT_CLOSED",
+    "event_forwarder",
+    "serve",
+    "status_of",
+    "telemetry_of",
+    "telemetry_task",
+]

@@ -124,6 +124,7 @@ def test_lockstep_flights_back_to_back_hold_threads_and_descriptors() -> None:
 
 @pytest.mark.slow
 @pytest.mark.integration
+@pytest.mark.timeout(420)
 async def test_the_service_flies_missions_in_a_row_holding_threads_tasks_and_fds(
     tmp_path: Path,
 ) -> None:
@@ -131,16 +132,19 @@ async def test_the_service_flies_missions_in_a_row_holding_threads_tasks_and_fds
     # Short hops low down (a landing from 15 m takes 33 s): the second one arms after
     # the first one's landing, which ArduCopter refused through MAVSDK (LAND -> BRAKE).
     result = await service_soak(
-        5.0, tmp_path, hop_m=12.0, altitude_m=5.0, max_missions=2, log=lines.append
+        5.0, tmp_path, hop_m=12.0, altitude_m=5.0, max_missions=3, log=lines.append
     )
-    assert [(o.upload_rc, o.watch_rc) for o in result.outcomes] == [(0, 0), (0, 0)], lines
+    assert [(o.upload_rc, o.watch_rc) for o in result.outcomes] == [(0, 0)] * 3, lines
     assert result.companion_rc == 0, result.companion_log.read_text()[-3000:]
     checkpoints = [s for s in result.samples if s.checkpoint]
-    assert [s.missions for s in checkpoints] == [0, 1, 2]
+    assert [s.missions for s in checkpoints] == [0, 1, 2, 3]
     assert all(s.tasks is not None and s.tasks > 0 for s in checkpoints), lines
-    # After the first mission (its warm-up) nothing more is held: the threads less the
-    # default executor's (which may fill up to its cap), the tasks, the descriptors.
-    summary = summarise(result.samples, warm_up_s=checkpoints[1].wall_s, clock="wall")
+    # After the first two missions (the warm-up) nothing more is held: the threads less
+    # the default executor's (which may fill up to its cap), the tasks, the descriptors.
+    # The first missions start threads that stay (one Python thread and one or two
+    # native ones, the second of which came during the second mission in one CI run and
+    # one run here out of five: 12 -> 13); a leak grows with every mission.
+    summary = summarise(result.samples, warm_up_s=checkpoints[2].wall_s, clock="wall")
     assert summary.tasks is not None and summary.tasks.change == 0, lines
     assert summary.threads.change == 0 and summary.fds.change == 0, lines
     assert summary.pool is not None and summary.pool.peak <= EXECUTOR_CAP, lines

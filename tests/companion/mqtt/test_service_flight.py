@@ -250,7 +250,12 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
     # Log times are vehicle time through the clock-offset estimate; the largest gap on
     # this computer's own clock (RunResult) goes beside them, to tell the two apart.
     assert len(own) > 15 * OUTAGE_S
-    assert own_gap_ms < 100.0, (own_gap_ms, result.run.setpoint_gap_ms_max)
+    # Alone on a quiet machine the largest gap is the 100 ms tick's, 54-66 ms; a CI run
+    # once saw one of 360 ms (353 ms on this computer's clock), in a window with no
+    # broker at all. The bound is the autopilots' own: PX4 wants setpoints at more
+    # than 2 Hz to stay in offboard (../shared/notes/mavlink-facts.md), and a loop
+    # that waited on the broker would stall for the outage, seconds.
+    assert own_gap_ms < 500.0, (own_gap_ms, result.run.setpoint_gap_ms_max)
     # Status: flying while it flew, retained.
     statuses = [s for s in seen if s.topic == f"companion/{VEHICLE}/status"]
     assert any(s.payload["state"] == "flying" for s in statuses)

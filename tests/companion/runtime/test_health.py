@@ -12,20 +12,28 @@ from companion.runtime.health import health_line, health_log_task, parse_health_
 
 
 async def test_the_line_counts_the_loops_tasks_the_threads_and_the_pools() -> None:
-    tasks0, threads0, pool0 = parse_health_line(health_line()) or (-1, -1, -1)
+    first = parse_health_line(health_line())
+    assert first is not None
+    tasks0, threads0, pool0, native0 = first
     assert tasks0 == len(asyncio.all_tasks()) and threads0 == threading.active_count()
+    # Linux: every Python thread is a native one, and the interpreter may hold more.
+    assert native0 is not None and native0 >= threads0
     stop = asyncio.Event()
     waiting = [asyncio.create_task(stop.wait(), name=f"w{k}") for k in range(3)]
     await asyncio.sleep(0)
-    assert parse_health_line(health_line()) == (tasks0 + 3, threads0, pool0)
+    assert parse_health_line(health_line()) == (tasks0 + 3, threads0, pool0, native0)
     stop.set()
     await asyncio.gather(*waiting)
     # Two jobs at once in the default executor: two more of its threads, which stay.
     both = threading.Barrier(2)
     await asyncio.gather(asyncio.to_thread(both.wait), asyncio.to_thread(both.wait))
     grown = max(2, pool0)
-    assert parse_health_line(health_line()) == (tasks0, threads0 + grown - pool0, grown)
+    more = grown - pool0
+    assert parse_health_line(health_line()) == (tasks0, threads0 + more, grown, native0 + more)
     assert parse_health_line("2026-12-21 INFO companion.runtime.health: no line") is None
+    # A line from where /proc is not: the native count is not known.
+    older = "health: asyncio_tasks=4 python_threads=2 pool_threads=1"
+    assert parse_health_line(older) == (4, 2, 1, None)
 
 
 async def test_the_task_logs_every_period_at_info_and_nothing_below(
