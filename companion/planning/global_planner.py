@@ -39,6 +39,12 @@ from companion.planning.defaults import SEMANTIC_K
 Array = npt.NDArray[np.float64]
 
 
+HIERARCHICAL_COST_MARGIN_M = 2.0
+"""The hierarchical planner's global cost margin, metres: chosen on the camera-only
+tuning worlds (random seeds 2000-2007, 120 m, ``bench/tune_camera_only.py``: mean
+avoided share 0.71 against 0.66 with none), never on a reported world."""
+
+
 @dataclass(frozen=True)
 class GlobalConfig:
     """Attributes:
@@ -58,6 +64,8 @@ class GlobalConfig:
     cost_margin_m: each cell's cost is raised to the highest within this distance,
         metres, before the search, so that the path and the field keep this far off
         costly ground and the local planner's tracking error does not cut into it.
+        The hierarchical planner's (:data:`HIERARCHICAL_COST_MARGIN_M`); semantic-dwa's
+        recovery path has its own (``RecoveryConfig.path_margin_m``), plain DWA none.
     partial_penalty: a search block partly inside the inflated zone (share s of its
         cells) costs (1 + penalty s) times more per metre (:func:`coarsen`).
     """
@@ -70,7 +78,7 @@ class GlobalConfig:
     change_tolerance: float = 0.05
     replan_period_s: float = 2.0
     lookahead_m: float = 8.0
-    cost_margin_m: float = 0.0
+    cost_margin_m: float = HIERARCHICAL_COST_MARGIN_M
     partial_penalty: float = 10.0
 
     def __post_init__(self) -> None:

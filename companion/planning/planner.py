@@ -146,12 +146,12 @@ class PlannerConfig:
     def global_search(self) -> GlobalConfig:
         """The global search for this kind: plain DWA's recovery path ignores cost;
         semantic-dwa's recovery path keeps ``recovery.path_margin_m`` off costly ground
-        (it joins the path with its own momentum, off the path)."""
+        (it joins the path with its own momentum, off the path); the hierarchical
+        planner's keeps ``global_planner.cost_margin_m``."""
         if self.kind == "dwa":
-            return replace(self.global_planner, cost_weight=0.0)
+            return replace(self.global_planner, cost_weight=0.0, cost_margin_m=0.0)
         if self.kind == "semantic-dwa":
-            margin = max(self.global_planner.cost_margin_m, self.recovery.path_margin_m)
-            return replace(self.global_planner, cost_margin_m=margin)
+            return replace(self.global_planner, cost_margin_m=self.recovery.path_margin_m)
         return self.global_planner
 
 

@@ -24,7 +24,7 @@ import pytest
 import companion.runtime.steps as steps_module
 from companion.runtime.config import AppConfig, FailsafeConfig
 from companion.runtime.flightlog import read_log
-from mission.model import Mission, PointNE, load_mission, parse_mission, point_in_polygon
+from mission.model import Mission, PointNE, parse_mission, point_in_polygon
 from simtools.demo import DemoResult, FlightHandles, demo_config, run_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -94,17 +94,14 @@ async def wait_for_mode(handles: FlightHandles, modes: tuple[str, ...], timeout_
 OFFBOARD = ("OFFBOARD", "GUIDED")
 
 
-BAXALL_CROSSING = (
-    Path(__file__).resolve().parents[3] / "mission" / "examples" / "baxall-crossing.yaml"
-)
-
-
-# The PX4 flavour flies the same mission through `companion demo` (tests/simtools).
+# The PX4 flavour flies the 190 m example mission (mission/examples/baxall-crossing.yaml)
+# through `companion demo` (tests/simtools/test_demo.py); the ArduPilot flavour flies this
+# 85 m crossing over the same world, landing at its end (CI's time: 65 s against 150 s).
 @pytest.mark.parametrize("flavour", ["ardupilot"])
-async def test_the_pipeline_flies_the_baxall_crossing_around_the_no_fly_zone(
+async def test_the_pipeline_flies_a_crossing_around_the_no_fly_zone_and_lands(
     tmp_path: Path, flavour: str
 ) -> None:
-    mission = load_mission(BAXALL_CROSSING)
+    mission = crossing(end_action="land")
     assert mission.geofence is not None and mission.no_fly
     result = await fly(tmp_path, flavour, mission)
     assert result.run.mission_state == "done", result.run.events
