@@ -27,6 +27,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.runtime.health import threads_in_status
+
 RSS_GROWTH_TARGET_PCT = 5.0
 """Largest growth of resident memory after the warm-up, per cent of its value then."""
 EXECUTOR_CAP = min(32, (os.cpu_count() or 1) + 4)
@@ -58,10 +60,10 @@ def usage(pid: int | None = None) -> Usage:
     root = Path("/proc") / ("self" if pid is None else str(pid))
     status = (root / "status").read_text()
     rss = re.search(r"^VmRSS:\s+(\d+) kB", status, re.MULTILINE)
-    threads = re.search(r"^Threads:\s+(\d+)", status, re.MULTILINE)
+    threads = threads_in_status(status)
     if rss is None or threads is None:
         raise FileNotFoundError(f"{root}/status: no VmRSS or Threads (a zombie?)")
-    return Usage(int(rss[1]), int(threads[1]), len(os.listdir(root / "fd")))
+    return Usage(int(rss[1]), threads, len(os.listdir(root / "fd")))
 
 
 @dataclass(frozen=True)

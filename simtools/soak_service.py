@@ -10,23 +10,25 @@ flavour, the Baxall world; :func:`simtools.demo.mock_process`), ``python -m comp
 alternate between home and a goal ``hop_m`` north-east (the 85 m crossing of the
 flight tests by default, around its no-fly zone), each landing at its end, so that
 every mission arms, takes off, flies, lands and disarms. A checkpoint is taken
-between missions (idle), at the first health line after the mission's end.
+between missions (idle): once the service has logged the mission over
+(:data:`~companion.mqtt.service.MISSION_OVER`) and :data:`SETTLE_S` more, at the next
+health line, with the threads and the executor's share from that line.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import re
 import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from companion.mqtt.service import FLIGHT_CLOSED
+from companion.mqtt.service import MISSION_OVER
 from companion.runtime.config import CameraConfig
 from companion.runtime.health import HEALTH_LOG_PERIOD_S, parse_health_line
 from simtools.arducopter_flight import companion_config
@@ -93,16 +95,18 @@ class _Progress:
         return self.flown_s + (0.0 if self.flying_since is None else now - self.flying_since)
 
 
-_CLOSED = re.compile(re.escape(FLIGHT_CLOSED).replace(re.escape("{mission_id}"), r"(\S+)"))
+_PREFIX, _SUFFIX = MISSION_OVER.split("{mission_id}")
 
 SETTLE_S = 2.0
-"""Seconds a checkpoint waits after a flight is brought down: its worker threads were
-told to stop (``shutdown(wait=False)``) and finish the job they hold first."""
+"""Seconds a checkpoint waits after the service logged a mission over: the flight's
+worker threads were told to stop (``shutdown(wait=False)``) and finish the job they
+hold first (one segmentation or one planning cycle, well under a second here)."""
 
 
 @dataclass
 class _HealthLog:
-    """The companion's log file, read on from where it was left: its health lines."""
+    """The companion's log file, read on from where it was left: its health lines and
+    the missions it logged over."""
 
     path: Path
     offset: int = 0
@@ -110,28 +114,34 @@ class _HealthLog:
     tasks: int | None = None  # asyncio tasks in the newest health line
     pool: int | None = None  # the default executor's threads in it
     native: int | None = None  # all the process's threads, counted with the pool
-    closed: set[str] = field(default_factory=set)  # missions whose flight was brought down
-    _rest: str = field(default="", repr=False)
+    over: list[str] = field(default_factory=list)  # missions the service logged over
+    _rest: bytes = field(default=b"", repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def read(self) -> None:
-        with self.path.open("rb") as f:
-            f.seek(self.offset)
-            data = f.read()
-        self.offset += len(data)
-        text = self._rest + data.decode(errors="replace")
-        *whole, self._rest = text.split("\n")
-        for line in whole:
-            closed = _CLOSED.search(line)
-            if closed is not None:
-                self.closed.add(closed[1])
-            parsed = parse_health_line(line)
-            if parsed is not None:
-                self.lines += 1
-                self.tasks, self.pool, self.native = (
-                    parsed.tasks,
-                    parsed.pool_threads,
-                    parsed.native_threads,
-                )
+        """Read on from where the last call stopped (from any thread: one at a time)."""
+        with self._lock:
+            with self.path.open("rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+            self.offset += len(data)
+            # Split as bytes: a character cut by the end of a read stays whole.
+            *whole, self._rest = (self._rest + data).split(b"\n")
+            for raw in whole:
+                self._line(raw.decode(errors="replace"))
+
+    def _line(self, line: str) -> None:
+        start = line.find(_PREFIX)
+        if start >= 0 and line.endswith(_SUFFIX):
+            self.over.append(line[start + len(_PREFIX) : len(line) - len(_SUFFIX)])
+        parsed = parse_health_line(line)
+        if parsed is not None:
+            self.lines += 1
+            self.tasks, self.pool, self.native = (
+                parsed.tasks,
+                parsed.pool_threads,
+                parsed.native_threads,
+            )
 
 
 @dataclass(frozen=True)
@@ -274,11 +284,11 @@ async def service_soak(
 
         async def checkpoint(mission_id: str | None) -> None:
             """At the first health line after now (the service idle), a checkpoint; after
-            ``mission_id``'s flight was brought down and :data:`SETTLE_S` more (None:
-            none flew)."""
+            the service logged ``mission_id`` over and :data:`SETTLE_S` more (None: no
+            mission yet)."""
             if mission_id is not None:
                 async with asyncio.timeout(60.0):
-                    while mission_id not in health.closed:
+                    while mission_id not in health.over:
                         await asyncio.sleep(0.2)
                         await asyncio.to_thread(health.read)
                 await asyncio.sleep(SETTLE_S)

@@ -34,10 +34,12 @@ log = logging.getLogger(__name__)
 
 Listener = Callable[[str, dict[str, Any]], None]
 
-FLIGHT_CLOSED = "service: flight {mission_id} closed, back to idle"
-"""Logged at INFO once a flight is brought down (its threads joined, its files
-closed), after its end went out to the operator: a reader of the log (``companion
-soak service``) knows from it that what is held from then on is the idle service's."""
+MISSION_OVER = "service: mission {mission_id} over, back to idle"
+"""Logged at INFO once a mission is over for the service: after its end went out to
+the operator, and, where it flew, after its flight was closed (its files finished,
+its worker threads told to stop: ``shutdown(wait=False)``, so the job a worker holds
+finishes after this line). A reader of the log (``companion soak service``) knows
+from it that what is held from then on is the idle service's."""
 
 
 class ServedFlight(FlightHandle, Protocol):
@@ -224,6 +226,7 @@ async def serve(
                     "not_started",
                 )
                 control.ended(airborne=start.takeover and vehicle.armed)
+                log.info(MISSION_OVER.format(mission_id=start.loaded.mission_id))
                 continue
             aborted = control.placed()
             if aborted is not None:  # an abort came while it was being placed
@@ -236,6 +239,7 @@ async def serve(
                     "not_flown",
                 )
                 control.ended(airborne=start.takeover and vehicle.armed)
+                log.info(MISSION_OVER.format(mission_id=start.loaded.mission_id))
                 continue
             app.listeners.append(forward)
             control.flying_now(start, app)
@@ -246,7 +250,7 @@ async def serve(
                 pose = vehicle.poses.latest()
                 airborne = vehicle.armed and pose is not None and -pose.pose_ned.down_m > 1.0
                 control.ended(airborne)
-                log.info(FLIGHT_CLOSED.format(mission_id=start.loaded.mission_id))
+                log.info(MISSION_OVER.format(mission_id=start.loaded.mission_id))
             if shutdown.is_set():
                 return
 
@@ -278,7 +282,7 @@ async def serve(
 
 
 __all__ = [
-    "FLIGHT_CLOSED",
+    "MISSION_OVER",
     "event_forwarder",
     "serve",
     "status_of",

@@ -6,9 +6,9 @@ counted in the same instant as the pool, so that a reader can take one from the 
 
 Logged every :data:`HEALTH_LOG_PERIOD_S` at INFO (``companion -v``) by
 :func:`health_log_task` in the root TaskGroup, so that a long run can be read for
-leaks from its log alone (``companion soak service`` does; the resident memory,
-native threads and open file descriptors are in ``/proc/<pid>/`` for anyone to read,
-the task count is not).
+leaks from its log alone (``companion soak service`` does; the resident memory and
+open file descriptors are in ``/proc/<pid>/`` for anyone to read, the task count and
+the pool's share of the threads are not).
 """
 
 from __future__ import annotations
@@ -47,13 +47,20 @@ class Health(NamedTuple):
     native_threads: int | None
 
 
-def _native_threads() -> int | None:
-    try:
-        status = _STATUS.read_text()
-    except OSError:
-        return None
+def threads_in_status(status: str) -> int | None:
+    """The ``Threads:`` count of a ``/proc/<pid>/status`` text (native threads
+    included); None: the text has none."""
     match = re.search(r"^Threads:\s+(\d+)", status, re.MULTILINE)
     return None if match is None else int(match[1])
+
+
+def _native_threads() -> int | None:
+    # Read on the event loop, in the instant the pool is counted (a thread's hop would
+    # let the pool grow in between); /proc is in memory and the line comes every 10 s.
+    try:
+        return threads_in_status(_STATUS.read_text())
+    except OSError:
+        return None
 
 
 def health_line() -> str:
@@ -96,4 +103,5 @@ __all__ = [
     "health_line",
     "health_log_task",
     "parse_health_line",
+    "threads_in_status",
 ]

@@ -94,7 +94,7 @@ def with_height_obstacles(
 
 BLIND_MARGIN_M = 1.0
 """Added to the camera's near edge for the speed bound's blind strip, metres: the
-vehicle pitches nose-down at cruise, which moves the near edge farther ahead."""
+vehicle's attitude moves the near edge (nose-up while braking moves it farther ahead)."""
 
 
 def planner_config(mission: Mission, camera: CameraModel | None = None) -> PlannerConfig:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from companion.mqtt.service import MISSION_OVER
+from companion.runtime.health import parse_health_line
 from simtools.soak import (
     EXECUTOR_CAP,
     Sample,
@@ -21,7 +23,7 @@ from simtools.soak import (
     table,
     write_section,
 )
-from simtools.soak_service import service_soak
+from simtools.soak_service import _HealthLog, service_soak
 
 _USAGE_PROBE = """
 import json, sys, tempfile, threading
@@ -148,3 +150,29 @@ async def test_the_service_flies_missions_in_a_row_holding_threads_tasks_and_fds
     assert summary.tasks is not None and summary.tasks.change == 0, lines
     assert summary.threads.change == 0 and summary.fds.change == 0, lines
     assert summary.pool is not None and summary.pool.peak <= EXECUTOR_CAP, lines
+    # The checkpoints took their threads from the health line (counted with the pool),
+    # not from /proc a moment later: every line carries them on Linux.
+    text = result.companion_log.read_text()
+    healths = [h for h in map(parse_health_line, text.splitlines()) if h is not None]
+    assert len(healths) >= 4 and all(h.native_threads is not None for h in healths)
+
+
+def test_the_log_reader_finds_health_lines_and_missions_over_across_reads(
+    tmp_path: Path,
+) -> None:
+    log = tmp_path / "companion.log"
+    over = MISSION_OVER.format(mission_id="survey 2 (north)").encode()
+    health = b"health: asyncio_tasks=15 python_threads=6 pool_threads=2 native_threads=13"
+    whole = b"2026 INFO x: " + over + b"\n2026 INFO y: " + health + b"\n\xc3\xa9 tail"
+    reader = _HealthLog(log)
+    cut = whole.index(b"native_threads") + 3
+    log.write_bytes(whole[:cut])
+    reader.read()
+    assert reader.over == ["survey 2 (north)"] and reader.lines == 0  # the line is cut
+    log.write_bytes(whole[: whole.index(b"\xa9")])  # a character cut in two
+    reader.read()
+    assert (reader.lines, reader.tasks, reader.pool, reader.native) == (1, 15, 2, 13)
+    log.write_bytes(whole + b"\n")
+    reader.read()
+    assert reader.lines == 1 and reader.over == ["survey 2 (north)"]
+    assert reader.offset == len(whole) + 1

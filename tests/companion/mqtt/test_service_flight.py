@@ -241,21 +241,25 @@ async def test_a_mission_uploaded_over_mqtt_is_flown_through_a_broker_outage(
     hi_s = got["resumed"]["vehicle_time_s"] + 0.5
     records = list(read_log(result.flight_log))
     own = [r.time_s for r in records if r.channel == "/setpoints" and lo_s <= r.time_s <= hi_s]
-    own_gap_ms = max(1000.0 * (b - a) for a, b in itertools.pairwise(own))
+    own_gaps_ms = [1000.0 * (b - a) for a, b in itertools.pairwise(own)]
+    own_gap_ms = max(own_gaps_ms)
     print(
         f"companion's own setpoints over the {hi_s - lo_s:.1f} s outage window: "
         f"{len(own)}, largest gap {own_gap_ms:.1f} ms"
     )
     assert hi_s - lo_s > OUTAGE_S
+    assert len(own) > 15 * OUTAGE_S
+    # Alone on a quiet machine the largest gap is the 100 ms tick's, 54-66 ms, and the
+    # whole-pipeline flights hold 150 ms (tests/companion/runtime/test_flights.py). A
+    # loop that waited on the broker would stall at each of its reconnect attempts (4
+    # in the outage: 0.5, 1, 2, 2 s back-off), so at most one gap may pass 150 ms: a
+    # CI run once saw one of 360 ms (353 ms on this computer's clock; where in the
+    # window is not known). None may pass 500 ms: PX4 wants setpoints at more than
+    # 2 Hz to stay in offboard (../shared/notes/mavlink-facts.md).
     # Log times are vehicle time through the clock-offset estimate; the largest gap on
     # this computer's own clock (RunResult) goes beside them, to tell the two apart.
-    assert len(own) > 15 * OUTAGE_S
-    # Alone on a quiet machine the largest gap is the 100 ms tick's, 54-66 ms; a CI run
-    # once saw one of 360 ms (353 ms on this computer's clock), in a window with no
-    # broker at all. The bound is the autopilots' own: PX4 wants setpoints at more
-    # than 2 Hz to stay in offboard (../shared/notes/mavlink-facts.md), and a loop
-    # that waited on the broker would stall for the outage, seconds.
-    assert own_gap_ms < 500.0, (own_gap_ms, result.run.setpoint_gap_ms_max)
+    slow = [round(g) for g in own_gaps_ms if g > 150.0]
+    assert len(slow) <= 1 and own_gap_ms < 500.0, (slow, result.run.setpoint_gap_ms_max)
     # Status: flying while it flew, retained.
     statuses = [s for s in seen if s.topic == f"companion/{VEHICLE}/status"]
     assert any(s.payload["state"] == "flying" for s in statuses)

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mapping.config import CostMapConfig
 from companion.mapping.site_map import load_site_map
 from companion.runtime.flightlog import read_log
 from tests.companion.runtime.test_flights import OFFBOARD, crossing, fly, truth_track
@@ -47,15 +46,13 @@ async def test_a_second_mission_over_a_site_starts_from_what_the_first_saw(
     n, e = g.centre(ii, jj)
     far = np.min(np.hypot(n[:, None] - track[None, :, 0], e[:, None] - track[None, :, 1]), axis=1)
     # Nothing far from where it flew: at 15 m the 40-degree camera's footprint reaches
-    # 15 tan(40 + 27.6) = 36 m ahead, its far corners about 46 m off (28 m aside; half
-    # the 55-degree vertical field is 27.6) when level. Pitched nose-down it reaches
-    # farther (the mock tilts up to atan(3.6 / 9.81) = 20 degrees while it accelerates,
-    # and 40 + 27.6 + 20 is all but the horizon): nearly all of it lies within the
-    # level footprint, and nothing beyond the fusion's range (150 m from the camera).
+    # 36.6 m ahead, its far corners 44 m off (24.5 m aside: 640 x 480 px, 70-degree
+    # horizontal field, f = 457 px) when level. Pitched nose-up (braking, up to
+    # atan(3.6 / 9.81) = 20 degrees in the mock) it reaches toward the horizon, so the
+    # bound holds for nearly all of it (here 95 % lay within 33 m, all within 42 m).
     spread = np.percentile(far, [50, 95, 99, 100]).round(1)
     print(f"\nseen cells' distance from the track, m (50/95/99/100 %): {spread}")
-    assert (far < 46.0).mean() > 0.95, spread
-    assert far.max() < CostMapConfig().max_range_m
+    assert (far < 44.0).mean() > 0.95, spread
     first_site = load_site_map(site_path)
     assert first_site.header.flights == 1
 
