@@ -357,3 +357,16 @@ def test_a_back_off_behind_a_stopped_vehicle_is_reached_in_time():
         n, e = n + v * 0.1 * np.cos(yaw), e + v * 0.1 * np.sin(yaw)
     assert state.recovery.level == 2, "level 3 never ended"
     assert np.hypot(n - point[0], e - point[1]) < 1.5, ((n, e), 0.1 * k)
+
+
+def test_each_kind_searches_with_its_own_cost_margin() -> None:
+    # The hierarchical planner keeps 2 m off costly ground (chosen on the tuning
+    # worlds), semantic-dwa's recovery path its recovery margin (1 m), plain DWA's
+    # recovery path ignores cost altogether.
+    hierarchical = PlannerConfig(kind="hierarchical").global_search
+    assert hierarchical.cost_margin_m == 2.0 and hierarchical.cost_weight > 0
+    recovery = RecoveryConfig(path_margin_m=1.5)
+    semantic = PlannerConfig(kind="semantic-dwa", recovery=recovery).global_search
+    assert semantic.cost_margin_m == 1.5 and semantic.cost_weight > 0
+    plain = PlannerConfig(kind="dwa").global_search
+    assert plain.cost_margin_m == 0.0 and plain.cost_weight == 0.0
