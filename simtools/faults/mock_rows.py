@@ -123,7 +123,9 @@ def _camera(name: str, injected: str, action: object, check: object, expected: s
         injected,
         expected,
         check,  # type: ignore[arg-type]
-        setup=MockSetup(after_s=15.0),  # a landing from 10 m takes ~10 s
+        # The companion may exit as soon as it commands LAND: from 10 m at PX4's
+        # MPC_LAND_SPEED (0.7 m/s) the landing takes 14.3 s, then COM_DISARM_LAND 2 s.
+        setup=MockSetup(after_s=20.0),
         trigger=in_transit(),
         action=action,  # type: ignore[arg-type]
         measure=stop_figures,
@@ -138,7 +140,10 @@ def _inside(step: str) -> Scenario:
         "hold; the process exits 1 (an error) with the traceback logged, never by a signal",
         lambda o: o.exit_codes[:1] == (1,) and safe_end(o) and o.stopped_s() is not None,
         setup=MockSetup(inject={"raise_in": step, "north_m": 12.0}),
-        trigger=in_transit(),
+        # The fault's time is taken 2 m short of where the companion raises (its
+        # estimate of north 12 m): at 12 m of truth both, the hold came first once and
+        # the vehicle never reached the trigger in OFFBOARD.
+        trigger=in_transit(north_m=10.0),
         action=_noop,
         measure=stop_figures,
     )
