@@ -11,7 +11,9 @@ velocity control mode         OFFBOARD               GUIDED (MAVSDK: "offboard")
 hold                          HOLD (AUTO.LOITER)     BRAKE, then LOITER once stopped
 ============================  =====================  ==============================
 
-Both take MAVSDK's order for offboard: one setpoint, then start.
+Both take MAVSDK's order for offboard: one setpoint, then start, after
+:data:`OFFBOARD_LEAD_S` of MAVSDK's re-sends of it (PX4 needs one in hand; GUIDED
+needs none, and takes the same zero-velocity setpoints harmlessly).
 """
 
 from __future__ import annotations
