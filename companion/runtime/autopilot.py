@@ -11,9 +11,7 @@ velocity control mode         OFFBOARD               GUIDED (MAVSDK: "offboard")
 hold                          HOLD (AUTO.LOITER)     BRAKE, then LOITER once stopped
 ============================  =====================  ==============================
 
-Both take MAVSDK's order for offboard: one setpoint, then start, after
-:data:`OFFBOARD_LEAD_S` of MAVSDK's re-sends of it (PX4 needs one in hand; GUIDED
-needs none, and takes the same zero-velocity setpoints harmlessly).
+Both take MAVSDK's order for offboard: one setpoint, then start.
 """
 
 from __future__ import annotations
@@ -30,11 +28,6 @@ from companion.errors import VehicleRefused
 from companion.link import VehicleLink
 
 log = logging.getLogger(__name__)
-
-OFFBOARD_LEAD_S = 0.5
-"""Seconds between the first setpoint and the OFFBOARD / GUIDED request: MAVSDK
-re-sends the setpoint at 20 Hz meanwhile (and stops if start() does not follow within
-about 3 s: ../shared/notes/mavlink-facts.md)."""
 
 _MAV_CMD_DO_SET_MODE = 176
 _ARDUCOPTER_BRAKE = 17
@@ -141,13 +134,8 @@ class Autopilot:
         await self.link.call("takeoff", action.takeoff())
 
     async def start_offboard(self, first: BodyVelocity) -> None:
-        """MAVSDK's order: one setpoint, then OFFBOARD (PX4) / GUIDED (ArduPilot), after
-        :data:`OFFBOARD_LEAD_S` of MAVSDK's own re-sends of it."""
+        """MAVSDK's order: one setpoint, then OFFBOARD (PX4) / GUIDED (ArduPilot)."""
         await self.send(first)
-        # PX4 takes OFFBOARD only with a setpoint newer than COM_OF_LOSS_T (1 s) in hand:
-        # on a lossy link the first one alone may never arrive (the fault matrix's 20 %
-        # loss row was refused so), ten of them at 20 Hz all but surely do.
-        await asyncio.sleep(OFFBOARD_LEAD_S)
         await self.link.call("start offboard", self.link.offboard.start())
         self.offboard_active = True
         self.link.offboard_started = True
